@@ -1,0 +1,112 @@
+"""CLI contract (DESIGN.md): outputs, --set, --check, exit codes, one-line errors without tracebacks."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from conftest import SCENARIOS
+from tfservo import runner, scenario
+
+FAST = ["--set", "duration=8", "--set", "recording.figure=false", "--no-record"]
+
+
+def tfservo(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "tfservo", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def test_run_writes_the_outputs(tmp_path):
+    out = tmp_path / "run"
+    p = tfservo("run", SCENARIOS / "fig4_pan_fixed_target.yaml", "--out", out, *FAST, "--set", "camera.pan.ks=2.5")
+    assert p.returncode == 0, p.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    required = ["scenario", "backend", "eps_f", "max_norm_g_after", "final_norm_g", "final_norm_zhat", "at_rest",
+                "est_error_max", "est_error_rms", "gamma1_observed", "segments", "wall_s", "sim_s",
+                "real_time_factor", "checks", "detections_lost", "saturated_steps", "interrupted"]
+    assert not [k for k in required if k not in m]
+    assert m["scenario"] == "fig4_pan_fixed_target" and m["sim_s"] == pytest.approx(8.0)
+    with (out / "trajectory.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 8 * 30 + 1
+    assert set(runner.COLUMNS) <= set(rows[0])
+    resolved = yaml.safe_load((out / "scenario.resolved.yaml").read_text())
+    assert resolved["camera"]["pan"]["ks"] == 2.5 and resolved["duration"] == 8
+    # the resolved file is itself a valid scenario that reproduces the run
+    assert scenario.from_dict(resolved).camera.pan.ks == 2.5
+
+
+def test_check_exit_codes(tmp_path):
+    ok = tfservo("run", SCENARIOS / "ideal_true_fixed_target.yaml", "--out", tmp_path / "a", "--check",
+                 "--no-record", "--set", "recording.figure=false")
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert "[PASS]" in ok.stdout and "[FAIL]" not in ok.stdout
+    # an impossible bound: the check must fail with exit 1 and say which
+    bad = tfservo("run", SCENARIOS / "ideal_true_fixed_target.yaml", "--out", tmp_path / "b", "--check",
+                  "--no-record", "--set", "recording.figure=false", "--set", "expect.final_norm_g={le: 0.01}")
+    assert bad.returncode == 1
+    assert "[FAIL] final_norm_g" in bad.stdout
+    # without --check the same run succeeds
+    assert tfservo("run", SCENARIOS / "ideal_true_fixed_target.yaml", "--out", tmp_path / "c", "--no-record",
+                   "--set", "recording.figure=false", "--set", "expect.final_norm_g={le: 0.01}").returncode == 0
+
+
+BAD = {
+    "unknown_key.yaml": ("name: x\ncamera: {fovx: 90}\n", "camera.fovx: unknown key"),
+    "bad_type.yaml": ("name: x\nduration: soon\n", "duration"),
+    "negative.yaml": ("name: x\ncontroller: {epsilon: -0.3}\n", "controller.epsilon"),
+    "bad_name.yaml": ("name: Fig 5\n", "name"),
+    "not_hurwitz.yaml": ("name: x\ncontroller: {K: [-0.5, 0.5, -0.5]}\n", "controller.K: must be Hurwitz"),
+    "bad_units.yaml": ("name: x\ncamera: {units: inches}\n", "camera.units"),
+    "bad_motion.yaml": ("name: x\ntarget: {motion: [{until: 5, c_r: [0, 0, 0]}, {until: 3, c_r: [0, 0, 0]}]}\n",
+                        "target.motion"),
+    "bad_expr.yaml": ("name: x\nexpect: {final_norm_g: {le: 'eps_f + bogus'}}\n", "bogus"),
+    "not_yaml.yaml": ("name: [x\n", "not valid YAML"),
+    "list.yaml": ("- 1\n- 2\n", "mapping"),
+}
+
+
+@pytest.mark.parametrize("fname", sorted(BAD))
+def test_bad_scenario_one_line_exit_2(tmp_path, fname):
+    text, needle = BAD[fname]
+    f = tmp_path / fname
+    f.write_text(text)
+    p = tfservo("run", f, "--out", tmp_path / "o", "--no-record")
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr
+    assert needle in lines[0]
+
+
+def test_missing_file_and_bad_override(tmp_path):
+    p = tfservo("run", tmp_path / "nope.yaml")
+    assert p.returncode == 2 and "cannot read" in p.stderr and "Traceback" not in p.stderr
+    p = tfservo("run", SCENARIOS / "fig3_fixed_pan_fixed_target.yaml", "--set", "camera.rate_hz", "--no-record")
+    assert p.returncode == 2 and "section.key=value" in p.stderr
+    p = tfservo("run", SCENARIOS / "fig3_fixed_pan_fixed_target.yaml", "--set", "camera.rate_hz=-3", "--no-record")
+    assert p.returncode == 2 and "camera.rate_hz" in p.stderr
+
+
+def test_target_lost_exits_3_with_partial_outputs(tmp_path):
+    """Turn the fixed camera away (initial heading 1.2 rad > half FOV): the run fails, outputs are written."""
+    out = tmp_path / "lost"
+    p = tfservo("run", SCENARIOS / "fig3_fixed_pan_fixed_target.yaml", "--out", out, *FAST,
+                "--set", "robot.initial_error=[-1.0, 0.0, 1.2]")
+    assert p.returncode == 3, p.stdout + p.stderr
+    assert "target lost" in p.stderr and "Traceback" not in p.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["error"] and m["detections_lost"] > 0
+
+
+def test_deterministic_given_the_seed(tmp_path):
+    scn = scenario.load(SCENARIOS / "fig5_pan_moving_target.yaml",
+                        overrides=["duration=5", "camera.noise_px=0.5", "recording.figure=false"])
+    a, b = runner.run(scn, None), runner.run(scn, None)
+    assert (a.traj["g_x"] == b.traj["g_x"]).all()
+    c = runner.run(scenario.load(SCENARIOS / "fig5_pan_moving_target.yaml",
+                                 overrides=["duration=5", "camera.noise_px=0.5", "seed=1"]), None)
+    assert (a.traj["g_x"] != c.traj["g_x"]).any()

@@ -1,0 +1,78 @@
+"""Cameras: what a World's sensor delivers each frame, in the scenario's units.
+
+``ProjectionCamera`` is the exact projection phi of section V from the world's true camera pose (the kinematic
+backend's analytic sensor, and the MuJoCo backend's ``sensor: projection``). Detection noise is Gaussian on the
+pixel column. ``LowPass`` is the first-order filter of section VI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import sensor
+
+
+@dataclass
+class Measurement:
+    """One frame: signal s = (l, m, r) in scenario units, per-point validity, pixels (u, v) of each point."""
+
+    s: np.ndarray  # (3,) metric (Y/X) or pixel columns, per ``units``
+    valid: np.ndarray  # (3,) bool
+    px: np.ndarray  # (3, 2) detected (u, v), NaN where invalid
+    image: np.ndarray | None = None  # H x W x 3 uint8 where rendered
+    true_px: np.ndarray | None = None  # (3, 2) exact projection from the true pose, for the detection error
+
+    @property
+    def all_valid(self) -> bool:
+        return bool(np.all(self.valid))
+
+
+def exact_pixels(g_ts: np.ndarray, geom: sensor.Geometry, intr: sensor.Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Exact (u, v) of L, M, R (the points are at the camera's height: v = c_y) and their visibility."""
+    s = sensor.phi(g_ts, geom.points_t)
+    u = intr.to_pixels(s)
+    px = np.stack([u, np.full(3, intr.cy)], -1)
+    return px, sensor.visible(g_ts, geom.points_t, intr)
+
+
+def to_units(u_px: np.ndarray, intr: sensor.Intrinsics, units: str) -> np.ndarray:
+    """Pixel columns to the signal in scenario units (DESIGN.md: u = c_x - f_x s)."""
+    return np.asarray(u_px, dtype=float) if units == "pixels" else intr.to_metric(u_px)
+
+
+@dataclass
+class ProjectionCamera:
+    """The analytic sensor: s = phi(g_ts) from the world's true g_ts, plus optional pixel noise."""
+
+    geom: sensor.Geometry
+    intr: sensor.Intrinsics
+    units: str
+    noise_px: float
+    rng: np.random.Generator
+
+    def measure(self, world) -> Measurement:
+        g_ts = world.g_ts()
+        px_true, valid = exact_pixels(g_ts, self.geom, self.intr)
+        px = px_true.copy()
+        if self.noise_px > 0:
+            px[:, 0] += self.rng.normal(0.0, self.noise_px, 3)
+        px[~valid] = np.nan
+        return Measurement(to_units(px[:, 0], self.intr, self.units), valid, px, None, px_true)
+
+
+@dataclass
+class LowPass:
+    """First-order low-pass y' = (x - y) / tau, tau = 1 / (2 pi f_c), discretised exactly for a held input."""
+
+    cutoff_hz: float
+    state: np.ndarray | None = None
+
+    def __call__(self, x: np.ndarray, dt: float) -> np.ndarray:
+        if self.state is None:
+            self.state = np.array(x, dtype=float)
+        else:
+            a = 1.0 - np.exp(-2.0 * np.pi * self.cutoff_hz * dt)
+            self.state = self.state + a * (np.asarray(x, dtype=float) - self.state)
+        return self.state.copy()

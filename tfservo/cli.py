@@ -1,0 +1,126 @@
+"""Command line: ``tfservo run | check | report`` (exit codes in DESIGN.md: 0 ok, 1 check failed, 2 bad input,
+3 the run failed)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_CHECK, EXIT_INPUT, EXIT_RUN = 0, 1, 2, 3
+
+
+def _err(msg: str) -> None:
+    print(f"tfservo: error: {msg}", file=sys.stderr)
+
+
+def _print_checks(checks: list[dict]) -> None:
+    for c in checks:
+        v = c["value"]
+        vs = f"{v:.4g}" if isinstance(v, float) else str(v)
+        b = c["bound"]
+        bs = f"{b:.4g}" if isinstance(b, float) else str(b)
+        expr = f" ({c['bound_expr']})" if c.get("bound_expr") and not _is_number(c["bound_expr"]) else ""
+        print(f"  [{'PASS' if c['passed'] else 'FAIL'}] {c['name']} = {vs} {c['op']} {bs}{expr}")
+
+
+def _f(v, fmt: str = ".4f") -> str:
+    """A metric for the terminal: 'n/a' where the run did not produce it."""
+    return "n/a" if v is None else format(v, fmt)
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def cmd_run(args) -> int:
+    from . import runner, scenario
+
+    try:
+        scn = scenario.load(Path(args.scenario), overrides=args.set or [], ci=args.ci)
+    except scenario.ScenarioError as e:
+        _err(str(e))
+        return EXIT_INPUT
+    out = Path(args.out) if args.out else Path("runs") / scn.name
+    print(f"tfservo: running {scn.name} ({scn.backend}, {scn.duration:g} s) -> {out}/")
+    try:
+        res = runner.run(scn, out, record=not args.no_record, spawn=args.spawn, connect=args.connect,
+                         check=args.check, log=lambda s: print(f"  {s}"))
+    except (ValueError, RuntimeError) as e:  # bad value found while building (e.g. not transverse)
+        _err(str(e).splitlines()[0])
+        return EXIT_INPUT
+    m = res.metrics
+    if m.get("error"):
+        _err(f"run failed: {m['error']} (partial outputs in {out}/)")
+        return EXIT_RUN
+    mg = m["max_norm_g_after"]
+    print(f"  eps_f = {_f(m['eps_f'])}  max ||g|| after t={mg['t']:g}s = {_f(mg['value'])}  "
+          f"final ||g|| = {_f(m['final_norm_g'])}  final ||zhat|| = {_f(m['final_norm_zhat'], '.2e')}  "
+          f"at rest: {m['at_rest']}")
+    print(f"  est. error max/rms = {_f(m['est_error_max'])}/{_f(m['est_error_rms'])}  "
+          f"gamma1 = {_f(m['gamma1_observed'])}  wall {m['wall_s']:.2f} s  ({_f(m['real_time_factor'], '.1f')}x "
+          "real time)")
+    if m.get("detection_error_px"):
+        d = m["detection_error_px"]
+        print(f"  detection error: median {d['median']:.3f} px, max {d['max']:.3f} px")
+    if m["checks"]:
+        print("  expectations:")
+        _print_checks(m["checks"])
+    print(f"  outputs: {', '.join(sorted(p.name for p in out.iterdir()))}")
+    return res.exit_code
+
+
+def cmd_check(args) -> int:
+    from .suite import run_suite
+
+    return run_suite([Path(p) for p in args.paths], ci=args.ci, out=Path(args.out) if args.out else None,
+                     record=args.record, overrides=args.set or [])
+
+
+def cmd_report(args) -> int:
+    from .report import build_report
+
+    dirs = [Path(d) for d in args.dirs]
+    missing = [d for d in dirs if not (d / "metrics.json").is_file()]
+    if missing:
+        _err(f"{missing[0]}: no metrics.json (not a run directory)")
+        return EXIT_INPUT
+    out = build_report(dirs, Path(args.out))
+    print(f"tfservo: report written to {out}")
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="tfservo", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run one scenario file")
+    r.add_argument("scenario")
+    r.add_argument("--out", help="output directory (default runs/NAME)")
+    r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
+    r.add_argument("--check", action="store_true", help="exit 1 when an expect: bound is violated")
+    r.add_argument("--ci", action="store_true", help="apply the scenario's ci: block")
+    r.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
+    r.add_argument("--spawn", action="store_true", help="stream to a newly spawned Rerun viewer")
+    r.add_argument("--connect", metavar="URL", help="stream to a running Rerun viewer (gRPC URL)")
+    r.set_defaults(func=cmd_run)
+    c = sub.add_parser("check", help="run every scenario found and check its expect: bounds")
+    c.add_argument("paths", nargs="+", help="scenario files or directories of them")
+    c.add_argument("--ci", action="store_true", help="run each scenario in its CI form (ci: block)")
+    c.add_argument("--out", help="write each run's outputs under this directory")
+    c.add_argument("--record", action="store_true", help="also write recording.rrd for each run")
+    c.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override in every scenario")
+    c.set_defaults(func=cmd_check)
+    rp = sub.add_parser("report", help="combine run directories into one HTML or Markdown page")
+    rp.add_argument("dirs", nargs="+")
+    rp.add_argument("--out", default="report.html")
+    rp.set_defaults(func=cmd_report)
+    args = p.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

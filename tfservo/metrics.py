@@ -1,0 +1,129 @@
+"""Run metrics (DESIGN.md) computed from the per-step trajectory, and the `expect:` checks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import bounds, se2
+from .worlds.base import MotionProfile
+
+# The platform is "at rest" when, over the last REST_WINDOW_S of the run, its true speed stays below these.
+REST_WINDOW_S = 2.0
+REST_SPEED = 5e-3  # m/s
+REST_YAW_RATE = 5e-3  # rad/s
+# gamma1 = ||g_tilde|| / ||g|| is only computed where ||g|| >= GAMMA1_FLOOR_FRAC * eps_f: the ratio of two
+# vanishing numbers says nothing about Assumption IV.1 and is dominated by noise.
+GAMMA1_FLOOR_FRAC = 0.1
+
+
+def settle_time(scn) -> float:
+    """The time after which ||g|| is checked: the expect block's, else half the run."""
+    e = scn.expect.max_norm_g_after
+    return float(e.t) if e is not None else 0.5 * scn.duration
+
+
+def segments(motion: MotionProfile, duration: float) -> list[tuple[float, float, tuple]]:
+    segs = [(s.t0, min(s.t1, duration), s.c_r) for s in motion.segments if s.t0 < duration]
+    t_end = segs[-1][1] if segs else 0.0
+    if t_end < duration:
+        segs.append((t_end, duration, (0.0, 0.0, 0.0)))
+    return segs
+
+
+def compute(traj: dict[str, np.ndarray], *, eps_f: float, k: float, motion: MotionProfile, duration: float,
+            t_settle: float) -> dict:
+    """Metrics of one run; ``traj`` holds the trajectory.csv columns as arrays."""
+    t = traj["t"]
+    g = np.stack([traj["g_x"], traj["g_y"], traj["g_theta"]], -1)
+    g_hat = np.stack([traj["ghat_x"], traj["ghat_y"], traj["ghat_theta"]], -1)
+    norm_g = se2.norm(g)
+    est_err = se2.norm(se2.compose(g, se2.inverse(g_hat)))  # g_tilde = g g_hat^-1 (Assumption IV.1)
+    after = t >= t_settle - 1e-9
+    floor = GAMMA1_FLOOR_FRAC * eps_f
+    ratio = np.where(norm_g >= floor, est_err / np.maximum(norm_g, 1e-300), np.nan)
+
+    def nanmax(x):
+        return float(np.nanmax(x)) if np.any(np.isfinite(x)) else None
+
+    gamma1_after = nanmax(ratio[after]) if np.any(after) else None
+    # at rest: true platform speed from the recorded poses over the last window
+    om = np.stack([traj["om_x"], traj["om_y"], traj["om_theta"]], -1)
+    win = t >= t[-1] - REST_WINDOW_S - 1e-9
+    if np.count_nonzero(win) >= 2:
+        dt = np.diff(t[win])
+        d = np.diff(om[win], axis=0)
+        speed = np.hypot(d[:, 0], d[:, 1]) / dt
+        yaw = np.abs(d[:, 2]) / dt
+        at_rest = bool(speed.max() < REST_SPEED and yaw.max() < REST_YAW_RATE)
+        rest_speed = float(speed.max())
+    else:
+        at_rest, rest_speed = False, None
+    segs = []
+    for t0, t1, c_r in segments(motion, duration):
+        sel = (t >= t0) & (t <= t1 + 1e-9)
+        sel_after = sel & after
+        segs.append({
+            "t0": t0, "t1": t1, "c_r": list(c_r),
+            "max_norm_g": float(norm_g[sel].max()) if np.any(sel) else None,
+            "max_norm_g_after_settle": float(norm_g[sel_after].max()) if np.any(sel_after) else None,
+        })
+    cr_max = motion.cr_max()
+    eps_bar = eps_f + cr_max / k
+    theory = {"eps_f": eps_f, "cr_max": cr_max, "k": k, "eps_bar": eps_bar,
+              "gamma1": gamma1_after if gamma1_after is not None else float("nan")}
+    return {
+        "eps_f": eps_f,
+        "max_norm_g_after": {"t": t_settle, "value": float(norm_g[after].max()) if np.any(after) else None},
+        "final_norm_g": float(norm_g[-1]),
+        "final_norm_zhat": float(traj["norm_zhat"][-1]),
+        "at_rest": at_rest,
+        "rest_speed_max": rest_speed,
+        "est_error_max": float(est_err.max()),
+        "est_error_rms": float(np.sqrt(np.mean(est_err**2))),
+        "gamma1_observed": gamma1_after,
+        "gamma1_whole_run": nanmax(ratio),
+        "segments": segs,
+        "theory": theory,
+        # Proposition IV.1: (eps_f + ||c_r||max / k) / (1 - gamma1), when gamma1 < 1.
+        "predicted_bound": (eps_bar / (1 - gamma1_after)) if gamma1_after is not None and gamma1_after < 1 else None,
+    }
+
+
+def run_checks(expect, m: dict) -> list[dict]:
+    """Evaluate an Expect block against metrics ``m``; one entry per expectation."""
+    env = m["theory"]
+    out = []
+
+    def le(name, value, bound_spec):
+        try:
+            b = bounds.evaluate(bound_spec, env)
+        except (ZeroDivisionError, KeyError):
+            b = float("nan")
+        ok = value is not None and np.isfinite(b) and b > 0 and value <= b
+        out.append({"name": name, "value": value, "bound": b, "bound_expr": str(bound_spec), "op": "<=",
+                    "passed": bool(ok)})
+
+    if expect.max_norm_g_after is not None:
+        le(f"max_norm_g_after(t>={expect.max_norm_g_after.t:g})", m["max_norm_g_after"]["value"],
+           expect.max_norm_g_after.le)
+    if expect.final_norm_g is not None:
+        le("final_norm_g", m["final_norm_g"], expect.final_norm_g.le)
+    if expect.final_norm_zhat is not None:
+        le("final_norm_zhat", m["final_norm_zhat"], expect.final_norm_zhat.le)
+    if expect.est_error_max is not None:
+        le("est_error_max", m["est_error_max"], expect.est_error_max.le)
+    if expect.segments_max_norm_g is not None:
+        for s in m["segments"]:
+            if s["max_norm_g_after_settle"] is not None:
+                le(f"segment[{s['t0']:g},{s['t1']:g}].max_norm_g", s["max_norm_g_after_settle"],
+                   expect.segments_max_norm_g.le)
+    if expect.at_rest is not None:
+        out.append({"name": "at_rest", "value": m["at_rest"], "bound": expect.at_rest, "bound_expr": "",
+                    "op": "==", "passed": m["at_rest"] == expect.at_rest})
+    if expect.detection_error_px is not None:
+        de = m.get("detection_error_px")
+        for key, lim in (("median", expect.detection_error_px.median_le), ("max", expect.detection_error_px.max_le)):
+            v = de.get(key) if de else None
+            out.append({"name": f"detection_error_px.{key}", "value": v, "bound": lim, "bound_expr": "", "op": "<=",
+                        "passed": v is not None and v <= lim})
+    return out

@@ -1,0 +1,310 @@
+"""Scenario files (DESIGN.md): YAML parsed once, at the edge, into a frozen typed object.
+
+Unknown keys and wrong types are errors; ``ScenarioError`` carries a one-line message naming the field.
+``--set section.key=value`` overrides are applied to the raw mapping before validation, and a scenario's
+optional ``ci:`` block is merged the same way when it runs in its CI form.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from . import bounds
+
+Vec3 = tuple[float, float, float]
+PosFloat = Annotated[float, Field(gt=0)]
+
+
+class ScenarioError(ValueError):
+    """Bad scenario input (file, schema or value); the message is one line naming the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Robot(_Strict):
+    initial_error: Vec3 = (-1.0, 0.6, 0.3)  # g(0) = g_rm at t = 0 (m, m, rad)
+    initial_xi: float = 0.0  # pan angle at t = 0 (rad)
+
+
+class MotionSegment(_Strict):
+    until: PosFloat  # s, end of the segment
+    c_r: Vec3  # body velocity of F_r in F_r (m/s, m/s, rad/s)
+
+
+class Target(_Strict):
+    a: PosFloat = 0.25  # half base of the triangle (m)
+    b: PosFloat = 0.25  # height of the apex M along i_t (m)
+    g_tr: Vec3 = (-2.5, 0.0, 0.0)
+    motion: tuple[MotionSegment, ...] = ()
+
+    @field_validator("motion")
+    @classmethod
+    def _increasing(cls, v):
+        t = 0.0
+        for i, seg in enumerate(v):
+            if seg.until <= t:
+                raise ValueError(f"segment {i}: 'until' must increase (got {seg.until} after {t})")
+            t = seg.until
+        return v
+
+
+class Pan(_Strict):
+    mode: Literal["fixed", "track"] = "track"
+    ks: float | Literal["auto"] = 3.0  # eq. (23); "auto": 1/k_s = -d phi_hat_s,2 / d xi (section VI)
+    xi_star: float = 0.0  # rad
+
+    @field_validator("ks", mode="before")
+    @classmethod
+    def _ks(cls, v):
+        if v == "auto" or (isinstance(v, int | float) and not isinstance(v, bool)):
+            return v
+        raise ValueError(f"must be a number or 'auto', got {v!r}")
+
+
+class Camera(_Strict):
+    mount: tuple[float, float] = (0.51, 0.0)  # (d, lateral) of g_ms (m)
+    height: Annotated[int, Field(gt=0)] = 480  # px
+    width: Annotated[int, Field(gt=0)] = 640  # px
+    rate_hz: PosFloat = 30.0
+    fovx_deg: Annotated[float, Field(gt=0, lt=180)] = 90.0
+    units: Literal["metric", "pixels"] = "metric"
+    pan: Pan = Pan()
+    noise_px: Annotated[float, Field(ge=0)] = 0.0  # Gaussian pixel noise on detections
+    lowpass_hz: PosFloat | None = None  # first-order low-pass on s (section VI)
+    max_lost_s: Annotated[float, Field(ge=0)] = 1.0  # the run fails when the target is lost longer than this
+    sensor: Literal["rendered", "projection"] | None = None  # MuJoCo backend; default rendered
+
+
+class Model(_Strict):
+    """The estimator's own copy of the geometry; unset fields take the world's values."""
+
+    a: PosFloat | None = None
+    b: PosFloat | None = None
+    g_tr: Vec3 | None = None
+    mount: tuple[float, float] | None = None
+    fovx_deg: Annotated[float, Field(gt=0, lt=180)] | None = None
+
+
+class CalibrationSpec(_Strict):
+    samples: Annotated[int, Field(ge=4)] = 30
+    dg: PosFloat = 0.02  # m / rad, half range of the displacements
+    dxi: PosFloat = 0.02  # rad
+    source: Literal["teleport", "odometry"] = "teleport"
+
+
+class Estimator(_Strict):
+    kind: Literal["model_free", "model_based", "true"] = "model_free"
+    calibration: CalibrationSpec = CalibrationSpec()
+    model: Model = Model()
+    max_iter: Annotated[int, Field(ge=1)] = 30  # model_based Gauss-Newton
+    tol: PosFloat = 1e-10
+
+
+class Controller(_Strict):
+    epsilon: PosFloat = 0.3
+    eta: PosFloat = 1.0
+    K: tuple[float, float, float] | tuple[Vec3, Vec3, Vec3] = (-0.5, -0.5, -0.5)
+    feedforward: bool = False
+    rate_hz: PosFloat = 30.0
+    v1_max: PosFloat | None = None  # m/s, saturation (off by default)
+    v2_max: PosFloat | None = None  # rad/s
+
+    @field_validator("K", mode="before")
+    @classmethod
+    def _k_shape(cls, v):
+        import numpy as np
+
+        try:
+            a = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError("must be 3 numbers (diagonal) or a 3x3 list of numbers") from None
+        if a.shape not in ((3,), (3, 3)):
+            raise ValueError(f"must be 3 numbers (diagonal) or a 3x3 list, got shape {a.shape}")
+        eig = np.linalg.eigvals(np.diag(a) if a.ndim == 1 else a)
+        if not np.all(eig.real < 0):
+            raise ValueError(f"must be Hurwitz-stable (eigenvalues {np.round(eig, 4).tolist()})")
+        return v
+
+
+class Physics(_Strict):
+    """MuJoCo backend settings (ignored by the kinematic backend)."""
+
+    timestep: PosFloat = 0.002  # s
+    wheel_radius: PosFloat = 0.1  # m
+    track_width: PosFloat = 0.4  # m
+    settle_s: Annotated[float, Field(ge=0)] = 0.5  # s of physics before t = 0 so the robot rests on the floor
+
+
+class Recording(_Strict):
+    enabled: bool = True
+    image_every: Annotated[int, Field(ge=1)] = 1  # log every n-th camera image
+    figure: bool = True
+
+
+Bound = float | str  # a number, or an expression of theory quantities (see tfservo.bounds)
+
+
+class BoundAfter(_Strict):
+    t: Annotated[float, Field(ge=0)]
+    le: Bound
+
+
+class BoundLe(_Strict):
+    le: Bound
+
+
+class DetectionBound(_Strict):
+    median_le: PosFloat
+    max_le: PosFloat
+
+
+class Expect(_Strict):
+    max_norm_g_after: BoundAfter | None = None
+    final_norm_g: BoundLe | None = None
+    final_norm_zhat: BoundLe | None = None
+    est_error_max: BoundLe | None = None
+    at_rest: bool | None = None
+    detection_error_px: DetectionBound | None = None
+    segments_max_norm_g: BoundLe | None = None  # every motion segment's max ||g|| (after the settle time)
+
+    @model_validator(mode="after")
+    def _check_expressions(self):
+        for name in ("max_norm_g_after", "final_norm_g", "final_norm_zhat", "est_error_max", "segments_max_norm_g"):
+            b = getattr(self, name)
+            if b is not None and isinstance(b.le, str):
+                try:
+                    bounds.parse(b.le)
+                except ValueError as e:
+                    raise ValueError(f"{name}.le: {e}") from None
+        return self
+
+
+class Scenario(_Strict):
+    name: Annotated[str, Field(pattern=r"^[a-z0-9_]+$")]
+    description: str = ""
+    backend: Literal["kinematic", "mujoco"] = "kinematic"
+    duration: PosFloat = 90.0
+    seed: int = 0
+    robot: Robot = Robot()
+    target: Target = Target()
+    camera: Camera = Camera()
+    estimator: Estimator = Estimator()
+    controller: Controller = Controller()
+    physics: Physics = Physics()
+    recording: Recording = Recording()
+    expect: Expect = Expect()
+    ci: dict[str, Any] | None = None  # overrides for `tfservo check --ci` (same keys as the top level)
+
+    @model_validator(mode="after")
+    def _consistency(self):
+        if self.estimator.kind != "true" and self.camera.pan.mode == "track" and self.camera.pan.ks == "auto" \
+                and self.estimator.kind != "model_free":
+            raise ValueError("camera.pan.ks: 'auto' needs estimator.kind model_free (it uses the calibrated Jacobian)")
+        if self.camera.sensor is not None and self.backend != "mujoco":
+            raise ValueError("camera.sensor: only the mujoco backend has a sensor choice")
+        return self
+
+    def to_yaml(self) -> str:
+        data = self.model_dump(mode="json", exclude_none=False)
+        return yaml.safe_dump(data, sort_keys=False)
+
+
+def _format_loc(loc) -> str:
+    parts = []
+    for p in loc:
+        if isinstance(p, int):
+            parts.append(f"[{p}]")
+        elif p in ("float", "str", "int", "bool", "constrained-str", "tuple[float, float, float]"):
+            continue  # union branch names pydantic adds
+        else:
+            parts.append(("." if parts else "") + str(p))
+    return "".join(parts) or "(top level)"
+
+
+def _one_line(e: ValidationError) -> str:
+    err = e.errors()[0]
+    msg = err["msg"].replace("\n", " ").removeprefix("Value error, ")
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    more = f" (and {len(e.errors()) - 1} more)" if len(e.errors()) > 1 else ""
+    return f"{_format_loc(err['loc'])}: {msg}{more}"
+
+
+def set_path(data: dict, dotted: str, value: Any) -> None:
+    """data[a][b][c] = value for dotted = 'a.b.c', creating mappings as needed."""
+    keys = dotted.split(".")
+    cur = data
+    for k in keys[:-1]:
+        nxt = cur.get(k)
+        if nxt is None:
+            nxt = cur[k] = {}
+        if not isinstance(nxt, dict):
+            raise ScenarioError(f"{dotted}: '{k}' is not a section")
+        cur = nxt
+    cur[keys[-1]] = value
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """'section.key=value' with the value read as YAML ('3', '[1, 2]', 'auto', 'null')."""
+    if "=" not in item:
+        raise ScenarioError(f"--set {item}: expected section.key=value")
+    key, raw = item.split("=", 1)
+    key = key.strip()
+    if not key or any(not p for p in key.split(".")):
+        raise ScenarioError(f"--set {item}: bad key")
+    try:
+        return key, yaml.safe_load(raw)
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"--set {key}: value is not valid YAML ({e.__class__.__name__})") from None
+
+
+def deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and k != "expect":
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)  # an `expect:` in a ci block replaces the whole block
+    return out
+
+
+def load_raw(path: Path) -> dict:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read ({e.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        raise ScenarioError(f"{path}:{where} not valid YAML") from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{path}: a scenario is a YAML mapping")
+    return data
+
+
+def from_dict(data: dict, *, overrides: list[str] = (), ci: bool = False, source: str = "scenario") -> Scenario:
+    data = copy.deepcopy(data)
+    if ci and isinstance(data.get("ci"), dict):
+        data = deep_merge({k: v for k, v in data.items() if k != "ci"}, data["ci"]) | {"ci": data["ci"]}
+    for item in overrides:
+        key, value = parse_override(item)
+        set_path(data, key, value)
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as e:
+        raise ScenarioError(f"{source}: {_one_line(e)}") from None
+
+
+def load(path: Path, *, overrides: list[str] = (), ci: bool = False) -> Scenario:
+    """Read, merge the ci block (if ``ci``), apply overrides, validate."""
+    return from_dict(load_raw(path), overrides=overrides, ci=ci, source=str(path))

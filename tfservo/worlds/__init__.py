@@ -1,0 +1,1 @@
+"""Worlds (backends) behind one small interface: see ``base.World``."""

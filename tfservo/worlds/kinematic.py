@@ -1,0 +1,63 @@
+"""Kinematic backend: exact SE(2) integration of robot, pan joint and reference (zero-order hold on commands).
+
+Between control instants the robot's body velocity C v is constant, so g_om(t + dt) = g_om(t) exp(dt C v)
+exactly (eqs. 3-4); the reference follows its piecewise-constant c_r the same way, split at segment boundaries.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import se2, sensor
+from .base import MotionProfile
+
+
+class KinematicWorld:
+    """An ideal unicycle with a pan joint xi_dot = v_xi, and a target moving rigidly with the reference."""
+
+    def __init__(self, geom: sensor.Geometry, motion: MotionProfile):
+        self.geom = geom
+        self.motion = motion
+        self.t = 0.0
+        self._g_om = np.zeros(3)
+        self._g_or = np.zeros(3)
+        self._xi = 0.0
+        self._cmd = np.zeros(3)
+
+    def reset(self, g_or: np.ndarray, g_om: np.ndarray, xi: float) -> None:
+        self.t = 0.0
+        self._g_or = se2.as_g(g_or).copy()
+        self._g_om = se2.as_g(g_om).copy()
+        self._xi = float(xi)
+        self._cmd = np.zeros(3)
+
+    def apply(self, v1: float, v2: float, v_xi: float) -> None:
+        self._cmd = np.array([v1, v2, v_xi], dtype=float)
+
+    def advance(self, dt: float) -> None:
+        v1, v2, v_xi = self._cmd
+        self._g_om = se2.compose(self._g_om, se2.exp(dt * (se2.C @ np.array([v1, v2]))))
+        self._g_or = self.motion.integrate(self._g_or, self.t, dt)
+        self._xi += v_xi * dt
+        self.t += dt
+
+    def teleport(self, g_om: np.ndarray, xi: float) -> None:
+        self._g_om = se2.as_g(g_om).copy()
+        self._xi = float(xi)
+
+    def g_om(self) -> np.ndarray:
+        return self._g_om.copy()
+
+    def g_or(self) -> np.ndarray:
+        return self._g_or.copy()
+
+    def xi(self) -> float:
+        return self._xi
+
+    def odometry(self) -> np.ndarray:
+        """Ideal wheels: odometry is exact."""
+        return self._g_om.copy()
+
+    def g_ts(self) -> np.ndarray:
+        """True camera pose in the target frame: g_ts = g_tr g_rm g_ms(xi)."""
+        return self.geom.g_ts(se2.between(self._g_or, self._g_om), self._xi)
