@@ -82,3 +82,20 @@ def test_model_free_satisfies_eq18_to_first_order():
 def test_calibration_rejects_degenerate_samples():
     with pytest.raises(estimators.EstimationError):
         estimators.fit_jacobian(np.zeros((3, 3)), np.zeros((3, 4)))
+
+
+def test_estimator_model_apart_from_the_world():
+    """estimator.model sets the estimator's geometry apart from the world's: an exact model gives zero estimation
+    error in the loop, a 10 % error on the target base biases the estimate but the loop still settles (the
+    robustness studied in section IV-B)."""
+    from conftest import SCENARIOS
+    from tfservo import runner, scenario
+
+    base = ["estimator.kind=model_based", "duration=40", "recording.figure=false"]
+    exact = runner.run(scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=base), None).metrics
+    assert exact["est_error_max"] < 1e-6
+    wrong = runner.run(scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml",
+                                     overrides=base + ["estimator.model.a=0.275"]), None).metrics
+    assert wrong["est_error_max"] > 1e-3  # the model error shows
+    assert wrong["gamma1_observed"] < 1 and wrong["final_norm_zhat"] < 1e-3 and wrong["at_rest"]
+    assert wrong["max_norm_g_after"]["value"] <= wrong["eps_f"] / (1 - wrong["gamma1_observed"])  # Prop. IV.1

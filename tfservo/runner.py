@@ -127,6 +127,9 @@ def build(scn: Scenario, rng: np.random.Generator, log=print) -> Parts:
         if cal is None:
             raise ValueError("camera.pan.ks: 'auto' needs a calibrated (model_free) estimator")
         ks = -1.0 / cal.J_s_xi[1]
+    if scn.camera.units == "pixels" and scn.camera.pan.mode == "track" and scn.camera.pan.ks != "auto" and ks > 0:
+        log("warning: camera.pan.ks > 0 with pixel units destabilises eq. (23) (u = c_x - f_x m flips the sign); "
+            "use a negative gain or 'auto'")
     s_star_m = cal.s_star[1] if cal is not None else _s_star(scn, geom, intr)[1]
     pan = control.PanControl(scn.camera.pan.mode, float(ks), s_m_star=float(s_star_m), xi_star=xi_star)
     ctrl = control.TFController(tf, K, alpha=0.0, v1_max=scn.controller.v1_max, v2_max=scn.controller.v2_max)
