@@ -110,3 +110,35 @@ def test_deterministic_given_the_seed(tmp_path):
     c = runner.run(scenario.load(SCENARIOS / "fig5_pan_moving_target.yaml",
                                  overrides=["duration=5", "camera.noise_px=0.5", "seed=1"]), None)
     assert (a.traj["g_x"] != c.traj["g_x"]).any()
+
+
+def test_check_suite_table_and_exit_code(tmp_path):
+    d = tmp_path / "suite"
+    d.mkdir()
+    good = yaml.safe_load((SCENARIOS / "ideal_true_fixed_target.yaml").read_text())
+    good["ci"] = {"duration": 40}
+    (d / "good.yaml").write_text(yaml.safe_dump(good))
+    bad = dict(good, name="too_tight", ci={"duration": 40, "expect": {"final_norm_g": {"le": 0.05}}})
+    (d / "bad.yaml").write_text(yaml.safe_dump(bad))
+    p = tfservo("check", d, "--ci", "--out", tmp_path / "out")
+    assert p.returncode == 1, p.stdout + p.stderr
+    rows = {ln.split()[0]: ln for ln in p.stdout.splitlines() if ln.startswith(("ideal_", "too_tight"))}
+    assert "PASS" in rows["ideal_true_fixed_target"] and "kinematic" in rows["ideal_true_fixed_target"]
+    assert "FAIL" in rows["too_tight"] and "final_norm_g" in rows["too_tight"]
+    assert "1 passed, 1 failed" in p.stdout
+    # the ci: block's duration and its own expect: were used
+    m = json.loads((tmp_path / "out" / "too_tight" / "metrics.json").read_text())
+    assert m["sim_s"] == pytest.approx(40.0) and [c["name"] for c in m["checks"]] == ["final_norm_g"]
+    assert (tmp_path / "out" / "ideal_true_fixed_target" / "figure.png").is_file()
+    # report over the two runs
+    rep = tfservo("report", tmp_path / "out" / "ideal_true_fixed_target", tmp_path / "out" / "too_tight",
+                  "--out", tmp_path / "report.html")
+    assert rep.returncode == 0, rep.stderr
+    html = (tmp_path / "report.html").read_text()
+    assert "ideal_true_fixed_target" in html and "too_tight" in html
+    assert tfservo("report", tmp_path, "--out", tmp_path / "r.html").returncode == 2  # not a run directory
+
+
+def test_check_rejects_missing_path(tmp_path):
+    p = tfservo("check", tmp_path / "nowhere")
+    assert p.returncode == 2 and "no such file" in p.stdout

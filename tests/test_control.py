@@ -77,11 +77,18 @@ def test_control_makes_z_dot_equal_Kz():
     assert_close(zdot, K @ z, "tight")
 
 
-def test_saturation_scales_and_counts():
-    ctrl = control.TFController(TF, np.diag([-5.0] * 3), v1_max=0.1, v2_max=0.2)
+def test_saturation_scales_v_bar_and_counts():
+    """Saturation scales (v1, v2, alpha_dot) by one factor: z_dot stays parallel to K z (eq. 11)."""
+    K = np.diag([-5.0] * 3)
+    free = control.TFController(TF, K).command(np.array([-2.0, 1.0, 0.5]))
+    ctrl = control.TFController(TF, K, v1_max=0.1, v2_max=0.2)
     out = ctrl.step(np.array([-2.0, 1.0, 0.5]), 0.01)
     assert out.saturated and abs(out.v1) <= 0.1 + 1e-12 and abs(out.v2) <= 0.2 + 1e-12
+    sigma = out.v1 / free.v1
+    assert 0 < sigma < 1
+    assert_close([out.v2, out.alpha_dot], [sigma * free.v2, sigma * free.alpha_dot], "tight")
     assert ctrl.saturated_steps == 1
+    assert not control.TFController(TF, K, v1_max=100.0, v2_max=100.0).command(np.array([-2.0, 1, 0.5])).saturated
 
 
 def _ideal(rate_hz=30.0, **over):

@@ -23,6 +23,7 @@ class Measurement:
     px: np.ndarray  # (3, 2) detected (u, v), NaN where invalid
     image: np.ndarray | None = None  # H x W x 3 uint8 where rendered
     true_px: np.ndarray | None = None  # (3, 2) exact projection from the true pose, for the detection error
+    detected_px: np.ndarray | None = None  # (3, 2) what the image processing found, before injected noise
 
     @property
     def all_valid(self) -> bool:
@@ -76,3 +77,28 @@ class LowPass:
             a = 1.0 - np.exp(-2.0 * np.pi * self.cutoff_hz * dt)
             self.state = self.state + a * (np.asarray(x, dtype=float) - self.state)
         return self.state.copy()
+
+
+@dataclass
+class RenderedCamera:
+    """The MuJoCo backend's camera: render the pan camera's image, detect L, M, R (tfservo.vision), add optional
+    pixel noise. ``true_px`` is MuJoCo's exact projection (camprojection sensors), for the detection error."""
+
+    geom: sensor.Geometry
+    intr: sensor.Intrinsics
+    units: str
+    noise_px: float
+    rng: np.random.Generator
+
+    def measure(self, world) -> Measurement:
+        from .vision import detect_markers
+
+        image = world.render()
+        det = detect_markers(image, fx=self.intr.fx)
+        px = det.uv.copy()
+        valid = np.asarray(det.valid, dtype=bool)
+        if self.noise_px > 0:
+            px[valid, 0] += self.rng.normal(0.0, self.noise_px, int(valid.sum()))
+        true_px = world.true_pixels().astype(float)
+        true_px[~world.true_visible()] = np.nan
+        return Measurement(to_units(px[:, 0], self.intr, self.units), valid, px, image, true_px, det.uv)

@@ -43,7 +43,9 @@ class TFController:
 
     ``c_r`` is the feed-forward term of eq. (12) (None: unknown, the term is dropped as in eq. (16)). The internal
     state alpha is integrated at the control rate with the commanded alpha_dot (zero-order hold).
-    Optional saturation scales (v1, v2) together so |v1| <= v1_max and |v2| <= v2_max (direction kept).
+    Optional saturation scales the whole v_bar = (v1, v2, alpha_dot) by one factor sigma in (0, 1] so that
+    |v1| <= v1_max and |v2| <= v2_max: then C_bar v_bar keeps its direction and eq. (11) gives z_dot = sigma K z
+    (without feed-forward), so ||z|| still decreases, only slower.
     """
 
     tf: TransverseFunction
@@ -67,7 +69,7 @@ class TFController:
             scale = min(scale, self.v1_max / abs(v1))
         if self.v2_max is not None and abs(v2) > self.v2_max:
             scale = min(scale, self.v2_max / abs(v2))
-        return ControlOutput(scale * v1, scale * v2, alpha_dot, z_hat, scale < 1.0)
+        return ControlOutput(scale * v1, scale * v2, scale * alpha_dot, z_hat, scale < 1.0)
 
     def step(self, g_hat: np.ndarray, dt: float, c_r: np.ndarray | None = None) -> ControlOutput:
         """Compute the control, then integrate alpha over dt (held alpha_dot)."""

@@ -76,13 +76,11 @@ def make_world(scn: Scenario, geom: sensor.Geometry, intr: sensor.Intrinsics, mo
         from .worlds.kinematic import KinematicWorld
 
         return KinematicWorld(geom, motion)
-    from .worlds.mujoco_world import MujocoWorld, PhysicsParams
+    from .worlds.mujoco_world import MujocoWorld
 
     render = (scn.camera.sensor or "rendered") == "rendered"
-    p = scn.physics
-    params = PhysicsParams(timestep=p.timestep, wheel_radius=p.wheel_radius, track_width=p.track_width,
-                           settle_s=p.settle_s)
-    return MujocoWorld(geom, intr, motion, params, render=render)
+    return MujocoWorld(geom, intr, motion, scn.physics, render=render, msaa_samples=scn.camera.msaa_samples,
+                       shadows=scn.camera.shadows)
 
 
 def make_camera(scn: Scenario, world, geom, intr, rng):
@@ -196,9 +194,9 @@ def run(scn: Scenario, out_dir: Path | None = None, *, record: bool = True, spaw
                 next_frame_t += cam_period
                 meas: Measurement = cam.measure(world)
                 n_valid = int(np.count_nonzero(meas.valid))
-                if meas.true_px is not None:
+                if meas.detected_px is not None:  # image processing against the exact projection (u and v)
                     ok = meas.valid & np.all(np.isfinite(meas.true_px), -1)
-                    det_err.extend(np.abs(meas.px[ok, 0] - meas.true_px[ok, 0]).tolist())
+                    det_err.extend(np.linalg.norm(meas.detected_px[ok] - meas.true_px[ok], axis=-1).tolist())
                 recorder.log_camera(t, meas.image, meas.px, meas.true_px, meas.valid)
                 if meas.all_valid:
                     s_new = meas.s
@@ -262,7 +260,7 @@ def _metrics(scn, parts, traj, eps_f, k, wall, det_err, lost_frames, error, inte
         "sim_s": sim_s,
         "real_time_factor": sim_s / wall if wall > 0 else None,
         "detection_error_px": ({"median": float(np.median(det_err)), "max": float(np.max(det_err)),
-                                "samples": len(det_err)} if det_err and scn.backend == "mujoco" else None),
+                                "samples": len(det_err)} if det_err else None),
         "detections_lost": lost_frames,
         "saturated_steps": parts.controller.saturated_steps,
         "estimator_failures": getattr(parts.estimator, "failures", 0),

@@ -15,6 +15,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from . import bounds
+from .worlds.physics import PhysicsParams
 
 Vec3 = tuple[float, float, float]
 PosFloat = Annotated[float, Field(gt=0)]
@@ -80,6 +81,8 @@ class Camera(_Strict):
     lowpass_hz: PosFloat | None = None  # first-order low-pass on s (section VI)
     max_lost_s: Annotated[float, Field(ge=0)] = 1.0  # the run fails when the target is lost longer than this
     sensor: Literal["rendered", "projection"] | None = None  # MuJoCo backend; default rendered
+    msaa_samples: Annotated[int, Field(ge=0, le=16)] = 0  # MuJoCo render multisampling (costly in software GL)
+    shadows: bool = False  # MuJoCo render shadows and reflections (~30 ms per frame in software GL)
 
 
 class Model(_Strict):
@@ -131,15 +134,6 @@ class Controller(_Strict):
         if not np.all(eig.real < 0):
             raise ValueError(f"must be Hurwitz-stable (eigenvalues {np.round(eig, 4).tolist()})")
         return v
-
-
-class Physics(_Strict):
-    """MuJoCo backend settings (ignored by the kinematic backend)."""
-
-    timestep: PosFloat = 0.002  # s
-    wheel_radius: PosFloat = 0.1  # m
-    track_width: PosFloat = 0.4  # m
-    settle_s: Annotated[float, Field(ge=0)] = 0.5  # s of physics before t = 0 so the robot rests on the floor
 
 
 class Recording(_Strict):
@@ -197,7 +191,7 @@ class Scenario(_Strict):
     camera: Camera = Camera()
     estimator: Estimator = Estimator()
     controller: Controller = Controller()
-    physics: Physics = Physics()
+    physics: PhysicsParams = PhysicsParams()  # MuJoCo backend only (tfservo/worlds/physics.py)
     recording: Recording = Recording()
     expect: Expect = Expect()
     ci: dict[str, Any] | None = None  # overrides for `tfservo check --ci` (same keys as the top level)
@@ -207,8 +201,10 @@ class Scenario(_Strict):
         if self.estimator.kind != "true" and self.camera.pan.mode == "track" and self.camera.pan.ks == "auto" \
                 and self.estimator.kind != "model_free":
             raise ValueError("camera.pan.ks: 'auto' needs estimator.kind model_free (it uses the calibrated Jacobian)")
-        if self.camera.sensor is not None and self.backend != "mujoco":
-            raise ValueError("camera.sensor: only the mujoco backend has a sensor choice")
+        if self.backend != "mujoco":
+            for key, default in (("sensor", None), ("msaa_samples", 0), ("shadows", False)):
+                if getattr(self.camera, key) != default:
+                    raise ValueError(f"camera.{key}: only the mujoco backend renders its camera")
         return self
 
     def to_yaml(self) -> str:
@@ -232,6 +228,8 @@ def _one_line(e: ValidationError) -> str:
     err = e.errors()[0]
     msg = err["msg"].replace("\n", " ").removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    if err["type"] == "unexpected_keyword_argument":
         msg = "unknown key"
     more = f" (and {len(e.errors()) - 1} more)" if len(e.errors()) > 1 else ""
     return f"{_format_loc(err['loc'])}: {msg}{more}"
