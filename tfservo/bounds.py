@@ -6,7 +6,11 @@ A bound may be a number or an arithmetic expression (+ - * / and parentheses) ov
 - ``cr_max``: ||c_r||_max over the scenario's motion script;
 - ``k``: the decay rate of z, min(-Re eig K) (k of K = -k I3 in Proposition IV.1);
 - ``eps_bar``: (eps_f + cr_max / k), the bound of Proposition IV.1 with gamma1 = 0;
-- ``gamma1``: the observed max ||g_tilde|| / ||g|| (Assumption IV.1), from the run.
+- ``gamma1``: the observed max ||g_tilde|| / ||g|| (Assumption IV.1), from the run;
+- ``est_noise``: the estimation error a signal error can cause at the reference, ||J_s_g^-1||_2 sqrt(3) e_s,
+  with J_s_g the estimator's Jacobian (calibrated, or the model's) and e_s the per-point signal error: the run's
+  max detection error (rendered camera) plus 3 sigma of the injected pixel noise, in the signal's units.
+  A camera whose detections carry such errors cannot bring z_hat below about this (0 for an exact sensor).
 
 For example ``le: "eps_f + 0.01"`` or ``le: "(eps_f + cr_max / k) / (1 - gamma1)"``.
 """
@@ -16,7 +20,7 @@ from __future__ import annotations
 import ast
 import operator
 
-NAMES = ("eps_f", "cr_max", "k", "eps_bar", "gamma1")
+NAMES = ("eps_f", "cr_max", "k", "eps_bar", "gamma1", "est_noise")
 _OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
 _ALLOWED = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Name, ast.Constant, ast.Load, ast.USub, ast.UAdd, *_OPS)
 

@@ -158,11 +158,16 @@ def calibrate(world, camera, *, samples: int, dg: float, dxi: float, source: str
 
 
 def _move(world, d1: float, d2: float, d_xi: float, duration: float, dt: float) -> None:
-    """Command constant rates that make the displacements (d1 m, d2 rad, d_xi rad) over ~duration s."""
-    n = max(1, int(np.ceil(duration / dt)))
-    T = n * dt
-    world.apply(d1 / T, d2 / T, d_xi / T)
-    for _ in range(n):
+    """Make the displacements (d1 m, d2 rad, d_xi rad) over ~duration s with a smooth sin^2 velocity profile.
+
+    Starting and stopping smoothly keeps the wheel torques, hence the tyre creep that wheel odometry cannot see,
+    small on a physical robot; the discrete profile is normalised so the commanded displacements are exact.
+    """
+    n = max(2, int(np.ceil(duration / dt)))
+    w = np.sin(np.pi * (np.arange(n) + 0.5) / n) ** 2
+    w /= w.sum() * dt
+    for wi in w:
+        world.apply(d1 * wi, d2 * wi, d_xi * wi)
         world.advance(dt)
     world.apply(0.0, 0.0, 0.0)
 
@@ -175,7 +180,8 @@ def _calibrate_odometry(world, camera, s_star, samples, dg, dxi, xi_star, rng, d
     """
     d_s, d_gxi = [], []
     odo0 = world.odometry()
-    rate_turn, rate_drive = 1.0, 0.05  # rad/s, m/s: slow enough for the wheels to follow
+    rate_turn, rate_drive = 0.5, 0.05  # mean rad/s, m/s: slow, so the wheels neither lag nor creep
+    t_min = 1.0  # s: even a small move is spread over this, a short one would jerk the base into slipping
     for _ in range(samples):
         x, y, th = rng.uniform(-1.0, 1.0, 3) * dg
         dx = rng.uniform(-1.0, 1.0) * dxi
@@ -183,8 +189,8 @@ def _calibrate_odometry(world, camera, s_star, samples, dg, dxi, xi_star, rng, d
         if abs(th1) > np.pi / 2:  # target behind: face away from it and reverse
             th1, dl = th1 - np.copysign(np.pi, th1), -dl
         th2 = th - th1
-        moves = [(0.0, th1, 0.0, abs(th1) / rate_turn), (dl, 0.0, 0.0, abs(dl) / rate_drive),
-                 (0.0, th2, dx, max(abs(th2) / rate_turn, abs(dx) / rate_turn))]
+        moves = [(0.0, th1, 0.0, max(t_min, abs(th1) / rate_turn)), (dl, 0.0, 0.0, max(t_min, abs(dl) / rate_drive)),
+                 (0.0, th2, dx, max(t_min, abs(th2) / rate_turn, abs(dx) / rate_turn))]
         for d1, d2, d_xi, dur in moves:
             _move(world, d1, d2, d_xi, dur, dt)
         _move(world, 0.0, 0.0, 0.0, 0.2, dt)  # settle

@@ -7,10 +7,13 @@ import numpy as np
 from . import bounds, se2
 from .worlds.base import MotionProfile
 
-# The platform is "at rest" when, over the last REST_WINDOW_S of the run, its true speed stays below these.
-REST_WINDOW_S = 2.0
-REST_SPEED = 5e-3  # m/s
-REST_YAW_RATE = 5e-3  # rad/s
+# The platform is "at rest" (Proposition IV.2: g_om tends to a fixed situation) when, over the last REST_WINDOW_S
+# of the run, its true pose stays within REST_RADIUS (SE(2) distance, m and rad) of its final pose. 0.02 is ~7 % of
+# eps_f = 0.3: it separates a residual dither at the estimation-noise floor of a rendered camera (~1 cm here) from
+# the transverse manoeuvres (amplitude ~eps_f) that go on while z_hat does not converge. The peak speed over the
+# window is reported too (rest_speed_max).
+REST_WINDOW_S = 5.0
+REST_RADIUS = 0.02
 # gamma1 = ||g_tilde|| / ||g|| is only computed where ||g|| >= GAMMA1_FLOOR_FRAC * eps_f: the ratio of two
 # vanishing numbers says nothing about Assumption IV.1 and is dominated by noise.
 GAMMA1_FLOOR_FRAC = 0.1
@@ -31,7 +34,7 @@ def segments(motion: MotionProfile, duration: float) -> list[tuple[float, float,
 
 
 def compute(traj: dict[str, np.ndarray], *, eps_f: float, k: float, motion: MotionProfile, duration: float,
-            t_settle: float) -> dict:
+            t_settle: float, est_noise: float = 0.0) -> dict:
     """Metrics of one run; ``traj`` holds the trajectory.csv columns as arrays."""
     t = traj["t"]
     g = np.stack([traj["g_x"], traj["g_y"], traj["g_theta"]], -1)
@@ -46,18 +49,16 @@ def compute(traj: dict[str, np.ndarray], *, eps_f: float, k: float, motion: Moti
         return float(np.nanmax(x)) if np.any(np.isfinite(x)) else None
 
     gamma1_after = nanmax(ratio[after]) if np.any(after) else None
-    # at rest: true platform speed from the recorded poses over the last window
+    # at rest: the true platform pose over the last window, against its final pose
     om = np.stack([traj["om_x"], traj["om_y"], traj["om_theta"]], -1)
     win = t >= t[-1] - REST_WINDOW_S - 1e-9
-    if np.count_nonzero(win) >= 2:
-        dt = np.diff(t[win])
+    rest_excursion = rest_speed = None
+    at_rest = False
+    if t[-1] - t[0] >= REST_WINDOW_S and np.count_nonzero(win) >= 2:
+        rest_excursion = float(se2.norm(se2.between(om[-1], om[win])).max())
         d = np.diff(om[win], axis=0)
-        speed = np.hypot(d[:, 0], d[:, 1]) / dt
-        yaw = np.abs(d[:, 2]) / dt
-        at_rest = bool(speed.max() < REST_SPEED and yaw.max() < REST_YAW_RATE)
-        rest_speed = float(speed.max())
-    else:
-        at_rest, rest_speed = False, None
+        rest_speed = float((np.hypot(d[:, 0], d[:, 1]) / np.diff(t[win])).max())
+        at_rest = rest_excursion <= REST_RADIUS
     segs = []
     for t0, t1, c_r in segments(motion, duration):
         sel = (t >= t0) & (t <= t1 + 1e-9)
@@ -70,13 +71,14 @@ def compute(traj: dict[str, np.ndarray], *, eps_f: float, k: float, motion: Moti
     cr_max = motion.cr_max()
     eps_bar = eps_f + cr_max / k
     theory = {"eps_f": eps_f, "cr_max": cr_max, "k": k, "eps_bar": eps_bar,
-              "gamma1": gamma1_after if gamma1_after is not None else float("nan")}
+              "gamma1": gamma1_after if gamma1_after is not None else float("nan"), "est_noise": est_noise}
     return {
         "eps_f": eps_f,
         "max_norm_g_after": {"t": t_settle, "value": float(norm_g[after].max()) if np.any(after) else None},
         "final_norm_g": float(norm_g[-1]),
         "final_norm_zhat": float(traj["norm_zhat"][-1]),
         "at_rest": at_rest,
+        "rest_excursion": rest_excursion,
         "rest_speed_max": rest_speed,
         "est_error_max": float(est_err.max()),
         "est_error_rms": float(np.sqrt(np.mean(est_err**2))),
@@ -112,9 +114,11 @@ def run_checks(expect, m: dict) -> list[dict]:
         le("final_norm_zhat", m["final_norm_zhat"], expect.final_norm_zhat.le)
     if expect.est_error_max is not None:
         le("est_error_max", m["est_error_max"], expect.est_error_max.le)
+    if expect.rest_excursion is not None:
+        le("rest_excursion", m["rest_excursion"], expect.rest_excursion.le)
     if expect.segments_max_norm_g is not None:
         for s in m["segments"]:
-            if s["max_norm_g_after_settle"] is not None:
+            if s["max_norm_g_after_settle"] is not None and s["t1"] > m["max_norm_g_after"]["t"]:
                 le(f"segment[{s['t0']:g},{s['t1']:g}].max_norm_g", s["max_norm_g_after_settle"],
                    expect.segments_max_norm_g.le)
     if expect.at_rest is not None:

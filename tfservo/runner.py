@@ -253,7 +253,7 @@ def _metrics(scn, parts, traj, eps_f, k, wall, det_err, lost_frames, error, inte
     m = {"scenario": scn.name, "backend": scn.backend}
     if len(traj["t"]):
         m |= metrics.compute(traj, eps_f=eps_f, k=k, motion=parts.motion, duration=scn.duration,
-                             t_settle=metrics.settle_time(scn))
+                             t_settle=metrics.settle_time(scn), est_noise=_est_noise(scn, parts, det_err))
     sim_s = float(traj["t"][-1]) if len(traj["t"]) else 0.0
     m |= {
         "wall_s": wall,
@@ -271,6 +271,21 @@ def _metrics(scn, parts, traj, eps_f, k, wall, det_err, lost_frames, error, inte
         "calibration": parts.calibration.to_dict() if parts.calibration is not None else None,
     }
     return m
+
+
+def _est_noise(scn: Scenario, parts: Parts, det_err: list[float]) -> float:
+    """||J_s_g^-1||_2 sqrt(3) e_s (see tfservo.bounds): the estimation error the signal errors can cause."""
+    e_px = (max(det_err) if det_err else 0.0) + 3.0 * scn.camera.noise_px
+    if isinstance(parts.estimator, estimators.TrueEstimator) or e_px == 0.0:
+        return 0.0
+    if parts.calibration is not None:
+        J = parts.calibration.J_s_g
+        e_s = e_px if scn.camera.units == "pixels" else e_px / parts.intr.fx
+    else:  # model-based: the model's Jacobian at the reference, metric units
+        mgeom, mintr = model_geometry(scn)
+        J = sensor.jacobians(np.zeros(3), scn.camera.pan.xi_star, mgeom)[0]
+        e_s = e_px / mintr.fx
+    return float(np.linalg.norm(np.linalg.inv(J), 2) * np.sqrt(3.0) * e_s)
 
 
 def _write_outputs(out_dir: Path, scn: Scenario, traj: dict, m: dict, parts: Parts) -> None:

@@ -165,12 +165,14 @@ class Expect(_Strict):
     final_norm_zhat: BoundLe | None = None
     est_error_max: BoundLe | None = None
     at_rest: bool | None = None
+    rest_excursion: BoundLe | None = None  # max distance to the final pose over the last 5 s (tfservo/metrics.py)
     detection_error_px: DetectionBound | None = None
     segments_max_norm_g: BoundLe | None = None  # every motion segment's max ||g|| (after the settle time)
 
     @model_validator(mode="after")
     def _check_expressions(self):
-        for name in ("max_norm_g_after", "final_norm_g", "final_norm_zhat", "est_error_max", "segments_max_norm_g"):
+        for name in ("max_norm_g_after", "final_norm_g", "final_norm_zhat", "est_error_max", "segments_max_norm_g",
+                     "rest_excursion"):
             b = getattr(self, name)
             if b is not None and isinstance(b.le, str):
                 try:

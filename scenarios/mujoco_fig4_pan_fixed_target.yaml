@@ -1,0 +1,40 @@
+name: mujoco_fig4_pan_fixed_target
+description: MuJoCo, rendered camera + OpenCV detection - Paper Fig. 4 - model-free estimate (eq. 15), pan control (eq. 23, k_s = 3, metric units), fixed target.
+backend: mujoco
+duration: 60.0
+seed: 0
+robot:
+  initial_error: [-1.0, 0.6, 0.3]
+camera:
+  units: metric
+  pan: {mode: track, ks: 3.0}
+estimator:
+  kind: model_free
+controller:
+  epsilon: 0.3
+  eta: 1.0
+  K: [-0.5, -0.5, -0.5]
+  # The physical robot cannot follow the unsaturated TF manoeuvres from ||g(0)|| = 1.2 (up to 2.6 m/s reversals
+  # at ~1 Hz); saturation scales the whole v_bar so ||z|| still decreases (tfservo/control.py).
+  v1_max: 1.0
+  v2_max: 2.0
+expect:
+  # Proposition IV.1 with c_r = 0: ||g|| ultimately <= eps_f / (1 - gamma1), gamma1 measured after the settle time.
+  max_norm_g_after: {t: 30.0, le: "eps_f / (1 - gamma1)"}
+  # z_hat cannot converge below the estimation noise of the rendered camera: detection errors of ~0.1-0.3 px
+  # change the eq. (15) estimate by up to est_noise = ||J_s_g^-1|| sqrt(3) e_s (tfservo/bounds.py); the estimate is
+  # then no longer a smooth function of g, which Proposition IV.2 needs for z_hat -> 0.
+  final_norm_zhat: {le: est_noise}
+  # ... and the platform settles near a fixed situation, wandering by no more than that estimation noise:
+  # its distance to the final pose over the last 5 s stays below est_noise (a few cm; the TF manoeuvres that go on
+  # while z_hat does not converge are ~eps_f = 0.3 in size).
+  rest_excursion: {le: est_noise}
+  # Issue 3's accuracy requirement for the image processing, against MuJoCo's exact camprojection.
+  detection_error_px: {median_le: 0.3, max_le: 1.0}
+ci:  # shorter run in CI; the settle time moves with it, the bounds are the same theory
+  duration: 30.0
+  expect:
+    max_norm_g_after: {t: 20.0, le: "eps_f / (1 - gamma1)"}
+    final_norm_zhat: {le: est_noise}
+    rest_excursion: {le: est_noise}
+    detection_error_px: {median_le: 0.3, max_le: 1.0}
