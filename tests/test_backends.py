@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from conftest import SCENARIOS
+
 from tfservo import runner, scenario, se2
 
 

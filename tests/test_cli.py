@@ -7,8 +7,8 @@ import sys
 
 import pytest
 import yaml
-
 from conftest import SCENARIOS
+
 from tfservo import runner, scenario
 
 FAST = ["--set", "duration=8", "--set", "recording.figure=false", "--no-record"]

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS, assert_close
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import SCENARIOS, assert_close
 from tfservo import control, runner, scenario, se2
 from tfservo.transverse import NotTransverseError, TransverseFunction
 

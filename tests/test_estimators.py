@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from conftest import assert_close
+
 from tfservo import estimators, se2, sensor
 from tfservo.camera import ProjectionCamera
 from tfservo.worlds.base import MotionProfile
@@ -89,6 +89,7 @@ def test_estimator_model_apart_from_the_world():
     error in the loop, a 10 % error on the target base biases the estimate but the loop still settles (the
     robustness studied in section IV-B)."""
     from conftest import SCENARIOS
+
     from tfservo import runner, scenario
 
     base = ["estimator.kind=model_based", "duration=40", "recording.figure=false"]

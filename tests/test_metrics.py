@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from conftest import SCENARIOS
+
 from tfservo import bounds, metrics, runner, scenario
 from tfservo.worlds.base import MotionProfile
 

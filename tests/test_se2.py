@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from conftest import assert_close
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from conftest import assert_close
 from tfservo import se2
 
 finite = st.floats(-5, 5, allow_nan=False)

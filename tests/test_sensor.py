@@ -3,11 +3,11 @@
 import cv2
 import numpy as np
 import pytest
+from conftest import assert_close
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from conftest import assert_close
-from tfservo import se2, sensor
+from tfservo import sensor
 
 GEOM = sensor.Geometry()
 INTR = sensor.Intrinsics(640, 480, 90.0)

@@ -44,14 +44,19 @@ def to_units(u_px: np.ndarray, intr: sensor.Intrinsics, units: str) -> np.ndarra
 
 
 @dataclass
-class ProjectionCamera:
-    """The analytic sensor: s = phi(g_ts) from the world's true g_ts, plus optional pixel noise."""
+class _Camera:
+    """What every camera needs: the world's geometry, intrinsics, signal units, pixel noise and the run's RNG."""
 
     geom: sensor.Geometry
     intr: sensor.Intrinsics
     units: str
-    noise_px: float
+    noise_px: float  # sigma of the Gaussian noise added to each detected column [px]
     rng: np.random.Generator
+
+
+@dataclass
+class ProjectionCamera(_Camera):
+    """The analytic sensor: s = phi(g_ts) from the world's true g_ts, plus optional pixel noise."""
 
     def measure(self, world) -> Measurement:
         g_ts = world.g_ts()
@@ -80,15 +85,9 @@ class LowPass:
 
 
 @dataclass
-class RenderedCamera:
+class RenderedCamera(_Camera):
     """The MuJoCo backend's camera: render the pan camera's image, detect L, M, R (tfservo.vision), add optional
     pixel noise. ``true_px`` is MuJoCo's exact projection (camprojection sensors), for the detection error."""
-
-    geom: sensor.Geometry
-    intr: sensor.Intrinsics
-    units: str
-    noise_px: float
-    rng: np.random.Generator
 
     def measure(self, world) -> Measurement:
         from .vision import detect_markers
