@@ -54,6 +54,7 @@ C_DETECTED = (255, 230, 0)
 C_PREDICTED = (255, 0, 255)
 C_EPS = (150, 150, 150)
 C_BOUND = (230, 60, 60)
+C_BOUND_G1 = (210, 210, 60)
 
 # A trail is split into entities of this many steps; each is a strip growing within its chunk and then stays
 # (latest-at) for the rest of the run. Data per step is then O(chunk), not O(steps), and no visible-time-range
@@ -164,7 +165,7 @@ def default_blueprint(
         look_target=[cx, cy, 0.0],
         eye_up=[0.0, 0.0, 1.0],
     )
-    norm_title = f"‖g‖, ‖ẑ‖ (ε_f = {eps_f:.3g}" + (f", bound = {bound:.3g})" if bound is not None else ")")
+    norm_title = f"‖g‖, ‖ẑ‖ (ε_f = {eps_f:.3g}" + (f", ε_f + ‖c_r‖max/k = {bound:.3g})" if bound is not None else ")")
     left = rrb.Vertical(
         rrb.Spatial3DView(
             name="Scene",
@@ -404,12 +405,12 @@ class Recorder:
         if self._bound is not None:
             rec.log(
                 "timeseries/norm/bound",
-                rr.SeriesLines(names="predicted bound", colors=[C_BOUND], widths=1.0),
+                rr.SeriesLines(names="ε_f + ‖c_r‖max/k", colors=[C_BOUND], widths=1.0),
                 static=True,
             )
         text = (
             f"# Scenario `{scenario_name}`\n\nsignal units: {self._units}; ε_f = {self._eps_f:.4g}"
-            + (f"; predicted bound = {self._bound:.4g}" if self._bound is not None else "")
+            + (f"; ε_f + ‖c_r‖max/k = {self._bound:.4g}" if self._bound is not None else "")
             + f"\n\n```yaml\n{scenario_text.rstrip()}\n```\n"
         )
         rec.log("docs/scenario", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
@@ -651,6 +652,7 @@ class Recorder:
         self.closed = True
         try:
             self._drain()
+            self._log_gamma1_bound(metrics)
             self._rec.log(
                 "docs/metrics",
                 rr.TextDocument(metrics_markdown(metrics), media_type=rr.MediaType.MARKDOWN),
@@ -662,6 +664,17 @@ class Recorder:
             os.replace(self.tmp_path, self.out_path)  # atomic on one file system
             return self.out_path
         return None
+
+    def _log_gamma1_bound(self, metrics: Mapping) -> None:
+        """Proposition IV.1's bound with the run's observed gamma1, known only at the end, as a constant line."""
+        bound, t_end = metrics.get("predicted_bound"), metrics.get("sim_s")
+        if bound is None or not t_end:
+            return
+        path = "timeseries/norm/bound_gamma1"
+        self._rec.log(path, rr.SeriesLines(names="Prop. IV.1 bound (observed γ1)", colors=[C_BOUND_G1], widths=1.0),
+                      static=True)
+        self._rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=[0.0, float(t_end)])],
+                               columns=rr.Scalars.columns(scalars=[float(bound)] * 2))
 
     def abort(self, reason: str = "interrupted") -> None:
         """Stop recording without producing ``out_path``: the partial data stays in ``tmp_path``."""
@@ -684,7 +697,7 @@ class Recorder:
             self._pool = None
         rec, self._rec = self._rec, None
         if rec is not None:
-            rec.flush()
+            rec.flush(timeout_sec=120.0)  # raise rather than hang if the sink stalls
             rec.disconnect()  # closes the file sink (footer written)
 
     def __enter__(self) -> Recorder:
