@@ -93,7 +93,8 @@ class PanControl:
     s_m_star: float = 0.0
     xi_star: float = 0.0
 
-    def step(self, s_m: float, v2: float, xi: float) -> float:
+    def step(self, s_m: float, v2: float) -> float:
+        """v_xi [rad/s] from the signal's middle component s_m (scenario units) and the platform yaw rate v2."""
         if self.mode == "fixed":
             return 0.0
         return self.k_s * (s_m - self.s_m_star) - v2

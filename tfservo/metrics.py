@@ -60,8 +60,10 @@ def compute(traj: dict[str, np.ndarray], *, eps_f: float, k: float, motion: Moti
         rest_speed = float((np.hypot(d[:, 0], d[:, 1]) / np.diff(t[win])).max())
         at_rest = rest_excursion <= REST_RADIUS
     segs = []
-    for t0, t1, c_r in segments(motion, duration):
-        sel = (t >= t0) & (t <= t1 + 1e-9)
+    segs_t = segments(motion, duration)
+    for j, (t0, t1, c_r) in enumerate(segs_t):
+        # half-open [t0, t1): a boundary sample belongs to the segment it starts; the last one keeps its end
+        sel = (t >= t0 - 1e-9) & ((t < t1 - 1e-9) | (j == len(segs_t) - 1))
         sel_after = sel & after
         segs.append({
             "t0": t0, "t1": t1, "c_r": list(c_r),

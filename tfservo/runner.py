@@ -116,7 +116,6 @@ def build(scn: Scenario, rng: np.random.Generator, log=print) -> Parts:
     elif est.kind == "model_based":
         mgeom, mintr = model_geometry(scn)
         estimator = estimators.ModelBasedEstimator(mgeom, mintr, scn.camera.units, est.max_iter, est.tol)
-        estimator.g_prev = np.zeros(3)
     else:
         estimator = estimators.TrueEstimator()
     # pan gain, eq. (23); "auto": 1/k_s = -d phi_hat_s,2 / d xi (section VI)
@@ -215,7 +214,7 @@ def run(scn: Scenario, out_dir: Path | None = None, *, record: bool = True, spaw
             out = ctrl.step(g_hat, dt, c_r_ff)
             if out.saturated and ctrl.saturated_steps == 1:
                 recorder.log_event(t, "WARN", "velocity saturation active")
-            v_xi = pan.step(s_held[1], out.v2, xi)
+            v_xi = pan.step(s_held[1], out.v2)
             z_hat = out.z_hat
             row = (t, *g, *g_hat, *z_hat, float(se2.norm(g)), float(se2.norm(z_hat)), ctrl.alpha, xi,
                    out.v1, out.v2, v_xi, *s_held, *g_om, *g_or,
@@ -237,6 +236,8 @@ def run(scn: Scenario, out_dir: Path | None = None, *, record: bool = True, spaw
     finally:
         if bar is not None:
             bar.close()
+        if hasattr(world, "close"):
+            world.close()  # free the renderer's GL context (a suite runs many worlds in one process)
     traj = {c: np.array([r[j] for r in rows], dtype=float) for j, c in enumerate(COLUMNS)}
     wall = time.perf_counter() - wall0
     m = _metrics(scn, parts, traj, eps_f, k, wall, det_err, lost_frames, error, interrupted)

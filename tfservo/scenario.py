@@ -203,6 +203,8 @@ class Scenario(_Strict):
         if self.estimator.kind != "true" and self.camera.pan.mode == "track" and self.camera.pan.ks == "auto" \
                 and self.estimator.kind != "model_free":
             raise ValueError("camera.pan.ks: 'auto' needs estimator.kind model_free (it uses the calibrated Jacobian)")
+        if self.camera.pan.mode == "fixed" and self.robot.initial_xi != self.camera.pan.xi_star:
+            raise ValueError("robot.initial_xi: the fixed pan mode keeps xi = camera.pan.xi_star; they must agree")
         if self.backend != "mujoco":
             for key, default in (("sensor", None), ("msaa_samples", 0), ("shadows", False)):
                 if getattr(self.camera, key) != default:
