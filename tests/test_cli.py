@@ -142,3 +142,32 @@ def test_check_suite_table_and_exit_code(tmp_path):
 def test_check_rejects_missing_path(tmp_path):
     p = tfservo("check", tmp_path / "nowhere")
     assert p.returncode == 2 and "no such file" in p.stdout
+
+
+def test_interrupted_run_leaves_a_readable_recording(tmp_path):
+    """Ctrl-C during the loop: exit 3, metrics say interrupted, and recording.rrd is complete (renamed only after
+    a clean close), readable by Rerun's own reader."""
+    import signal
+    import time
+
+    from rerun.chunk import RrdReader
+
+    out = tmp_path / "int"
+    proc = subprocess.Popen([sys.executable, "-m", "tfservo", "run", str(SCENARIOS / "fig5_pan_moving_target.yaml"),
+                             "--out", str(out), "--set", "duration=5000", "--set", "recording.figure=false"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (out / "recording.rrd.tmp").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.0)  # well inside the control loop
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 3, err
+    assert "Traceback" not in err and "interrupted" in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"] is True and 0 < m["sim_s"] < 5000
+    assert not (out / "recording.rrd.tmp").exists()
+    reader = RrdReader(out / "recording.rrd")
+    assert [r.application_id for r in reader.recordings()] == ["tfservo"]
+    paths = {c.entity_path for c in reader.stream().to_chunks()}
+    assert {"/timeseries/norm/g", "/docs/metrics"} <= paths

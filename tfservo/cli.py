@@ -95,6 +95,14 @@ def cmd_report(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # outside a run's loop (which handles it itself and writes partial outputs)
+        _err("interrupted")
+        return EXIT_RUN
+
+
+def _main(argv: list[str] | None) -> int:
     p = argparse.ArgumentParser(prog="tfservo", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run one scenario file")
