@@ -82,13 +82,14 @@ def plot_run(
         ax_n.plot(t, np.asarray(traj["norm_zhat"], dtype=float), color=C_ZHAT, lw=1.2, label="‖ẑ‖")
     ax_n.axhline(eps_f, color="k", ls="--", lw=0.9, label=f"ε_f = {eps_f:.3g}")
     if bound is not None:
-        ax_n.axhline(bound, color="#c0392b", ls="--", lw=0.9, label=f"predicted bound = {bound:.3g}")
+        ax_n.axhline(bound, color="#c0392b", ls="--", lw=0.9, label=f"Prop. IV.1 bound = {bound:.3g}")
     ax_n.set_xlabel("t [s]")
     ax_n.set_ylabel("norm [m, rad]")
     ax_n.set_xlim(t[0] if len(t) else 0.0, t[-1] if len(t) else 1.0)
-    ax_n.set_ylim(bottom=0.0)
+    levels = [np.nanmax(np.asarray(traj["norm_g"], dtype=float)), eps_f] + ([bound] if bound is not None else [])
+    ax_n.set_ylim(0.0, 1.45 * max(levels))  # headroom: the segment labels and the legend sit above the curves
     ax_n.grid(True, alpha=0.3)
-    ax_n.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    ax_n.legend(loc="upper right", bbox_to_anchor=(1.0, 0.92), fontsize=8, framealpha=0.9, ncol=2)
 
     # --- bottom: plane motion
     ax_p.plot(g_om[:, 0], g_om[:, 1], color=C_G, lw=1.4, ls="-", label="robot (actual)")
