@@ -209,7 +209,10 @@ def run(scn: Scenario, out_dir: Path | None = None, *, record: bool = True, spaw
                     if s_held is None or t - last_valid_t > scn.camera.max_lost_s:
                         raise RunFailed(f"target lost for more than camera.max_lost_s = {scn.camera.max_lost_s} s "
                                         f"at t = {t:.2f} s")
+            failures = getattr(est, "failures", 0)
             g_hat = est.update(s_held, xi, g)
+            if getattr(est, "failures", 0) > failures:
+                recorder.log_event(t, "WARN", "pose estimation failed (eq. 14 inversion); holding the last estimate")
             c_r_ff = parts.motion.c_r(t) if scn.controller.feedforward else None
             out = ctrl.step(g_hat, dt, c_r_ff)
             if out.saturated and ctrl.saturated_steps == 1:
