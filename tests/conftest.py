@@ -6,6 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# No per-example deadline: CI machines are noisy and a slow example is not a wrong one. Derandomised so a
+# failure reproduces from the same seed.
+settings.register_profile("tfservo", deadline=None, derandomize=True)
+settings.load_profile("tfservo")
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
