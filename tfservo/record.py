@@ -306,46 +306,20 @@ class Recorder:
         rec, geom, intr, h = self._rec, self._geom, self._intr, self._camera_height
         assert rec is not None
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        # Robot: body box and heading arrow in F_m (i_m forward, j_m left).
-        rec.log(
-            "world/robot/body",
-            rr.Boxes3D(
-                centers=[[0.0, 0.0, 0.1]],
-                half_sizes=[[0.25, 0.2, 0.1]],
-                colors=[C_ACTUAL],
-                fill_mode="solid",
-                labels=["robot"],
-                show_labels=False,
-            ),
-            static=True,
-        )
-        rec.log(
-            "world/robot/heading",
-            rr.Arrows3D(
-                origins=[[0.0, 0.0, 0.22]], vectors=[[0.45, 0.0, 0.0]], colors=[C_ACTUAL], radii=0.015
-            ),
-            static=True,
-        )
-        rec.log(
-            "world/robot_est/body",
-            rr.Boxes3D(
-                centers=[[0.0, 0.0, 0.1]],
-                half_sizes=[[0.25, 0.2, 0.1]],
-                colors=[C_ESTIMATED],
-                fill_mode="majorwireframe",
-                radii=0.008,
-                labels=["estimate g_or ĝ"],
-                show_labels=False,
-            ),
-            static=True,
-        )
-        rec.log(
-            "world/robot_est/heading",
-            rr.Arrows3D(
-                origins=[[0.0, 0.0, 0.22]], vectors=[[0.45, 0.0, 0.0]], colors=[C_ESTIMATED], radii=0.01
-            ),
-            static=True,
-        )
+        # Robot (real and estimated): body box and heading arrow in F_m (i_m forward, j_m left).
+        for path, color, fill, label in (("world/robot", C_ACTUAL, "solid", "robot"),
+                                         ("world/robot_est", C_ESTIMATED, "majorwireframe", "estimate g_or ĝ")):
+            rec.log(
+                f"{path}/body",
+                rr.Boxes3D(centers=[[0.0, 0.0, 0.1]], half_sizes=[[0.25, 0.2, 0.1]], colors=[color], fill_mode=fill,
+                           radii=0.008, labels=[label], show_labels=False),
+                static=True,
+            )
+            rec.log(
+                f"{path}/heading",
+                rr.Arrows3D(origins=[[0.0, 0.0, 0.22]], vectors=[[0.45, 0.0, 0.0]], colors=[color], radii=0.012),
+                static=True,
+            )
         rec.log(
             "world/reference/axes",
             rr.Arrows3D(
