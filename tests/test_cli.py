@@ -92,14 +92,20 @@ def test_missing_file_and_bad_override(tmp_path):
 
 
 def test_target_lost_exits_3_with_partial_outputs(tmp_path):
-    """Turn the fixed camera away (initial heading 1.2 rad > half FOV): the run fails, outputs are written."""
+    """A 20 deg camera on a fixed pan: the transverse manoeuvres (heading swings up to atan(eps eta) = 17 deg) turn
+    the target out of view; after camera.max_lost_s the run fails, with partial outputs written."""
     out = tmp_path / "lost"
     p = tfservo("run", SCENARIOS / "fig3_fixed_pan_fixed_target.yaml", "--out", out, *FAST,
-                "--set", "robot.initial_error=[-1.0, 0.0, 1.2]")
+                "--set", "camera.fovx_deg=20", "--set", "robot.initial_error=[-0.2, 0.0, 0.0]")
     assert p.returncode == 3, p.stdout + p.stderr
-    assert "target lost" in p.stderr and "Traceback" not in p.stderr
+    assert "target lost for more than camera.max_lost_s" in p.stderr and "Traceback" not in p.stderr
     m = json.loads((out / "metrics.json").read_text())
-    assert m["error"] and m["detections_lost"] > 0
+    assert m["error"] and 30 <= m["detections_lost"] <= 32  # ~1 s of frames at 30 Hz from the loss to the failure
+    assert 0 < m["sim_s"] < 8 and (out / "trajectory.csv").is_file()
+    # the target out of view from the start: the run cannot begin
+    p = tfservo("run", SCENARIOS / "fig3_fixed_pan_fixed_target.yaml", "--out", tmp_path / "l2", *FAST,
+                "--set", "robot.initial_error=[-1.0, 0.0, 1.2]")
+    assert p.returncode == 3 and "not fully visible in the first camera frame" in p.stderr
 
 
 def test_deterministic_given_the_seed(tmp_path):

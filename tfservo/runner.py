@@ -182,13 +182,13 @@ def run(scn: Scenario, out_dir: Path | None = None, *, record: bool = True, spaw
     s_held = None
     last_valid_t, last_frame_t, next_frame_t = 0.0, None, 0.0
     lost_frames, error, interrupted = 0, None, False
+    n_valid = 3  # points valid in the latest camera frame
     bar = _progress(n_steps, scn.name)
     try:
         for i in range(n_steps + 1):
             t = i * dt
             g_or, g_om, xi = world.g_or(), world.g_om(), world.xi()
             g = se2.between(g_or, g_om)
-            n_valid = 3
             if t >= next_frame_t - 1e-9:  # a camera frame (the camera is sampled at camera.rate_hz)
                 next_frame_t += cam_period
                 meas: Measurement = cam.measure(world)
@@ -206,7 +206,9 @@ def run(scn: Scenario, out_dir: Path | None = None, *, record: bool = True, spaw
                     lost_frames += 1
                     if lost_frames == 1 or (lost_frames % 30) == 0:
                         recorder.log_event(t, "WARN", f"target lost ({n_valid}/3 points valid)")
-                    if s_held is None or t - last_valid_t > scn.camera.max_lost_s:
+                    if s_held is None:
+                        raise RunFailed(f"target not fully visible in the first camera frame ({n_valid}/3 points)")
+                    if t - last_valid_t > scn.camera.max_lost_s:
                         raise RunFailed(f"target lost for more than camera.max_lost_s = {scn.camera.max_lost_s} s "
                                         f"at t = {t:.2f} s")
             failures = getattr(est, "failures", 0)
