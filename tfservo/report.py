@@ -35,7 +35,9 @@ def _fmt(value, spec: str = "{}") -> str:
         return MISSING
     if isinstance(value, bool):
         return "yes" if value else "no"
-    if isinstance(value, dict):  # e.g. max_norm_g_after = {t, value} or detection_error_px = {median, max}
+    if isinstance(value, dict) and set(value) == {"t", "value"}:  # max_norm_g_after
+        return f"{_fmt(value['value'], spec)} (t ≥ {value['t']:g} s)"
+    if isinstance(value, dict):  # e.g. detection_error_px = {median, max}
         return ", ".join(f"{k}={_fmt(v, spec)}" for k, v in value.items())
     try:
         return spec.format(value)
