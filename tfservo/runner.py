@@ -120,9 +120,7 @@ def build(scn: Scenario, rng: np.random.Generator, log=print) -> Parts:
         estimator = estimators.TrueEstimator()
     # pan gain, eq. (23); "auto": 1/k_s = -d phi_hat_s,2 / d xi (section VI)
     ks = scn.camera.pan.ks
-    if ks == "auto":
-        if cal is None:
-            raise ValueError("camera.pan.ks: 'auto' needs a calibrated (model_free) estimator")
+    if ks == "auto":  # the schema guarantees a model_free estimator, hence a calibration
         ks = -1.0 / cal.J_s_xi[1]
     if scn.camera.units == "pixels" and scn.camera.pan.mode == "track" and scn.camera.pan.ks != "auto" and ks > 0:
         log("warning: camera.pan.ks > 0 with pixel units destabilises eq. (23) (u = c_x - f_x m flips the sign); "

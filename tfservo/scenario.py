@@ -171,10 +171,9 @@ class Expect(_Strict):
 
     @model_validator(mode="after")
     def _check_expressions(self):
-        for name in ("max_norm_g_after", "final_norm_g", "final_norm_zhat", "est_error_max", "segments_max_norm_g",
-                     "rest_excursion"):
+        for name in type(self).model_fields:  # every bound with an `le:` (BoundLe, BoundAfter)
             b = getattr(self, name)
-            if b is not None and isinstance(b.le, str):
+            if isinstance(getattr(b, "le", None), str):
                 try:
                     bounds.parse(b.le)
                 except ValueError as e:
@@ -200,8 +199,7 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _consistency(self):
-        if self.estimator.kind != "true" and self.camera.pan.mode == "track" and self.camera.pan.ks == "auto" \
-                and self.estimator.kind != "model_free":
+        if self.camera.pan.ks == "auto" and self.estimator.kind != "model_free":
             raise ValueError("camera.pan.ks: 'auto' needs estimator.kind model_free (it uses the calibrated Jacobian)")
         if self.camera.pan.mode == "fixed" and self.robot.initial_xi != self.camera.pan.xi_star:
             raise ValueError("robot.initial_xi: the fixed pan mode keeps xi = camera.pan.xi_star; they must agree")
