@@ -268,7 +268,7 @@ class Recorder:
         self._n_camera_calls = 0
         self._canvas_logged = False
         self._pool: ThreadPoolExecutor | None = None
-        self._pending: deque[Future] = deque()
+        self._pending: deque[tuple[float, Future]] = deque()  # (sim time, JPEG bytes being encoded)
         self._rec: rr.RecordingStream | None = None
         if not self.enabled:
             return
@@ -447,17 +447,22 @@ class Recorder:
     def _submit_image(self, t: float, image: np.ndarray) -> None:
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tfservo-jpeg")
-        while len(self._pending) >= _MAX_PENDING_IMAGES:
-            self._pending.popleft().result()
-        self._pending.append(self._pool.submit(self._send_image, t, image))
+        # The encoder thread only encodes (a module-level function holding no reference to this recorder): every
+        # Rerun call stays on this thread. A RecordingStream dropped on the worker thread while another one was
+        # being created here deadlocked inside Rerun.
+        self._send_done_images(wait_for=len(self._pending) - _MAX_PENDING_IMAGES + 1)
+        self._pending.append((t, self._pool.submit(_jpeg, image, self._jpeg_quality)))
 
-    def _send_image(self, t: float, image: np.ndarray) -> None:
-        blob = _jpeg(image, self._jpeg_quality)
-        assert self._rec is not None
-        # Runs on the encoder thread: its time cursor is its own (Rerun's time is thread-local); for one row
-        # ``log`` is cheaper than ``send_columns``.
-        self._rec.set_time(TIMELINE, duration=t)
-        self._rec.log("world/robot/camera/image", rr.EncodedImage(contents=blob, media_type="image/jpeg"))
+    def _send_done_images(self, wait_for: int = 0) -> None:
+        """Log encoded images in time order: all finished ones, waiting for at least the ``wait_for`` oldest."""
+        while self._pending and (wait_for > 0 or self._pending[0][1].done()):
+            t, fut = self._pending.popleft()
+            self._rec.send_columns(
+                "world/robot/camera/image",
+                indexes=[rr.TimeColumn(TIMELINE, duration=[t])],
+                columns=rr.EncodedImage.columns(blob=[fut.result()], media_type=["image/jpeg"]),
+            )
+            wait_for -= 1
 
     def _flush_camera(self) -> None:
         if not self._cam:
@@ -614,8 +619,7 @@ class Recorder:
     def _drain(self) -> None:
         self._flush_rows()
         self._flush_camera()
-        while self._pending:
-            self._pending.popleft().result()
+        self._send_done_images(wait_for=len(self._pending))
 
     def close(self, metrics: Mapping) -> Path | None:
         """Send everything buffered, log the metrics document, finish the file, rename it onto ``out_path``.
