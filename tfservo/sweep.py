@@ -920,8 +920,12 @@ def run_sweep(
         rows = _read_parts(parts, log)
         ids = {r.run_id for r in runs}
         skipped = sum(rid in ids for rid in rows)
-        todo = [r for r in runs if r.run_id not in rows]
-        tasks = plan(sweep, todo, batched=batched)
+        # the tasks of the whole spec, less their finished runs: a resumed sweep runs the same batches
+        tasks = []
+        for t in plan(sweep, runs, batched=batched):
+            left = [r for r in t.runs if r.run_id not in rows]
+            if left:
+                tasks.append(t if len(left) == len(t.runs) else _task(left, t.batched))
         if max_runs is not None:
             keep, n = [], 0
             for t in tasks:
