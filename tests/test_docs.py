@@ -58,6 +58,7 @@ MODULES = (
     "tfservo.record.recorder",
     "tfservo.record.scene",
     "tfservo.record.timeseries",
+    "tfservo.style",
     "tfservo.figures",
     "tfservo.report",
     "tfservo.suite",
