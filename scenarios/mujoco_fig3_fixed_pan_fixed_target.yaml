@@ -24,12 +24,13 @@ controller:
 expect:
   # Proposition IV.1 gives no a-priori bound (tfservo analyze): the estimate is biased at the reference (||psi(0)|| ~ 5
   # mm: s* is a detection), so (17) holds on no ball, and even away from 0 gamma1 < 1 only up to delta1 ~ 0.20 (pan
-  # fixed), short of ||g(0)|| + 2 eps_f = 1.8. So the bound is a reviewed reference: max ||g|| after the settle time was
-  # 0.4188 (this file, seed 0) and 0.4192 (CI form) on git theory-analyze. Calibration seeds 1-3 (CI form) gave 0.255,
-  # 0.302, 0.425: the rendered camera's ~0.1 px detection error enters the calibrated Jacobian (||I - J_hat^-1 J|| =
-  # 0.39 at seed 0) and the ultimate ||g|| follows it. The bound is the largest of seeds 0-3 plus 0.05 (a sixth of
-  # eps_f) for the rendering and detection pipeline's own drift.
-  max_norm_g_after: {t: 30.0, le: 0.48}
+  # fixed), short of ||g(0)|| + 2 eps_f = 1.8. So the bound is a reviewed reference, re-reviewed on main after the
+  # minimal camera scene and the noise-robust calibration landed (2026-12-14): max ||g|| after the settle time was
+  # 0.396 (this file, seed 0) and 0.387 (CI form); calibration seeds 1-3 gave 0.258, 0.331, 0.448 (this file) and
+  # 0.262, 0.327, 0.451 (CI form): the rendered camera's ~0.1 px detection error enters the calibrated Jacobian
+  # (||I - J_hat^-1 J|| = 0.39 at seed 0) and the ultimate ||g|| follows it. The bound is the largest of seeds 0-3 in
+  # either form plus 0.05 (a sixth of eps_f) for the rendering and detection pipeline's own drift (was 0.48).
+  max_norm_g_after: {t: 30.0, le: 0.51}
   # z_hat cannot converge below the estimation noise of the rendered camera: detection errors of ~0.1-0.3 px
   # change the eq. (15) estimate by up to est_noise = ||J_s_g^-1|| sqrt(3) e_s (tfservo/bounds.py); the estimate is
   # then no longer a smooth function of g, which Proposition IV.2 needs for z_hat -> 0.
@@ -43,7 +44,7 @@ expect:
 ci:  # shorter run in CI; the settle time moves with it, the bounds are the same theory
   duration: 30.0
   expect:
-    max_norm_g_after: {t: 20.0, le: 0.48}  # the reviewed reference above
+    max_norm_g_after: {t: 20.0, le: 0.51}  # the reviewed reference above
     final_norm_zhat: {le: est_noise}
     rest_excursion: {le: est_noise}
     detection_error_px: {median_le: 0.3, max_le: 1.0}

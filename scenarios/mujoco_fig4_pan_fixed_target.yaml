@@ -25,11 +25,12 @@ controller:
 expect:
   # Proposition IV.1 gives no a-priori bound (tfservo analyze): the estimate is biased at the reference (||psi(0)|| ~ 5
   # mm: s* is a detection), so (17) holds on no ball, and even away from 0 gamma1 < 1 only up to delta1 ~ 0.83 (pan
-  # tracking at rest), short of ||g(0)|| + 2 eps_f = 1.8. So the bound is a reviewed reference: max ||g|| after the
-  # settle time was 0.4087 (this file, seed 0) and 0.4097 (CI form) on git theory-analyze. Calibration seeds 1-3 (CI
-  # form) gave 0.281, 0.258, 0.289: the rendered camera's ~0.1 px detection error enters the calibrated Jacobian (||I -
-  # J_hat^-1 J|| = 0.39 at seed 0) and the ultimate ||g|| follows it. The bound is the largest of seeds 0-3 plus 0.05 (a
-  # sixth of eps_f) for the rendering and detection pipeline's own drift.
+  # tracking at rest), short of ||g(0)|| + 2 eps_f = 1.8. So the bound is a reviewed reference, re-reviewed on main
+  # after the minimal camera scene and the noise-robust calibration landed (2026-12-14): max ||g|| after the settle
+  # time was 0.403 (this file, seed 0) and 0.398 (CI form); calibration seeds 1-3 gave 0.289, 0.262, 0.293 (this file)
+  # and 0.286, 0.259, 0.287 (CI form): the rendered camera's ~0.1 px detection error enters the calibrated Jacobian
+  # (||I - J_hat^-1 J|| = 0.39 at seed 0) and the ultimate ||g|| follows it. The bound is the largest of seeds 0-3 in
+  # either form plus 0.05 (a sixth of eps_f) for the rendering and detection pipeline's own drift (unchanged).
   max_norm_g_after: {t: 30.0, le: 0.46}
   # z_hat cannot converge below the estimation noise of the rendered camera: detection errors of ~0.1-0.3 px
   # change the eq. (15) estimate by up to est_noise = ||J_s_g^-1|| sqrt(3) e_s (tfservo/bounds.py); the estimate is

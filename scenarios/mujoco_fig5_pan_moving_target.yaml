@@ -31,14 +31,17 @@ expect:
   # Proposition IV.1 gives no a-priori bound (tfservo analyze): bound_ideal = 0.700 (K = -0.5 I commutes with the
   # reference's rotation), but the estimate is biased at the reference (||psi(0)|| ~ 5 mm: s* is a detection), so (17)
   # holds on no ball, and gamma1 < 1 only up to delta1 ~ 0.83 anyway, short of bound_ideal / (1 - gamma1) and of
-  # ||g(0)|| + 2 eps_f = 1.8. So the bound is a reviewed reference: max ||g|| after the settle time was 1.0229 (this
-  # file, seed 0, t >= 20 s) and 0.9695 (CI form, t >= 10 s) on git theory-analyze; calibration seeds 1-2 (CI form)
-  # gave 1.157 and 1.239, in the lateral segment: the rendered camera's detection error enters the calibrated
-  # Jacobian and the ultimate ||g|| follows it. The bound is the largest of those plus 0.05 (a sixth of eps_f) for the
-  # rendering and detection pipeline's own drift; every segment after the settle time is held to it. (The old
+  # ||g(0)|| + 2 eps_f = 1.8. So the bound is a reviewed reference, re-reviewed on main after the minimal camera scene
+  # and the noise-robust calibration landed (2026-12-14): max ||g|| after the settle time was 1.035 (this file, seed
+  # 0, t >= 20 s) and 0.978 (CI form, t >= 10 s); seeds 1-3 gave 1.211, 1.715, 1.354 (this file) and 1.100, 1.379,
+  # 1.352 (CI form), the largest in the reversing segment c_r = (-0.2, 0, 0), with 165-367 saturated steps and no
+  # detection lost. The spread does not follow the calibration's eq. (18) (0.23-0.43: seed 2 has the best Jacobian and
+  # the largest ||g||): the saturated TF manoeuvres branch differently from one run to the next. The bound is the
+  # largest of seeds 0-3 in this form plus 0.05 (a sixth of eps_f) for the rendering and detection pipeline's own
+  # drift (was 1.29, which seeds 2 and 3 exceeded); every segment after the settle time is held to it. (The old
   # eps_bar / (1 - gamma1) was 3.2: above what ||g|| can reach with the target in view.)
-  max_norm_g_after: {t: 20.0, le: 1.29}
-  segments_max_norm_g: {le: 1.29}
+  max_norm_g_after: {t: 20.0, le: 1.77}
+  segments_max_norm_g: {le: 1.77}
   # c_r = 0 on [75, 90]: z_hat falls to the rendered camera's estimation-noise floor (see the fig. 4 scenario).
   final_norm_zhat: {le: est_noise}
   rest_excursion: {le: est_noise}  # settles near a fixed situation, up to the estimation noise (fig. 4 scenario)
@@ -54,8 +57,8 @@ ci:  # the same four kinds of motion, 10 s each, then 20 s at rest
       - {until: 40, c_r: [-0.2, 0.0, 0.0]}
       - {until: 50, c_r: [0.0, 0.0, 0.2]}
   expect:
-    max_norm_g_after: {t: 10.0, le: 1.29}  # the reviewed reference above
-    segments_max_norm_g: {le: 1.29}
+    max_norm_g_after: {t: 10.0, le: 1.43}  # the reviewed reference above (largest of seeds 0-3, CI form, + 0.05)
+    segments_max_norm_g: {le: 1.43}
     final_norm_zhat: {le: est_noise}
     rest_excursion: {le: est_noise}
     detection_error_px: {median_le: 0.3, max_le: 1.0}

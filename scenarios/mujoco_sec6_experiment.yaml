@@ -32,18 +32,20 @@ controller:
   v1_max: 1.0
   v2_max: 2.0
 expect:
-  # Proposition IV.1 gives no a-priori bound (tfservo analyze): the odometry calibration with 0.3 px noise leaves
-  # ||I - J_hat^-1 J|| = 2.5 and eq. (18)'s ||I - d psi/d g (0)|| = 4.5 > 1, so gamma1 > 1 on every ball (and the
-  # estimate is biased at the reference). So the bound is a reviewed reference: max ||g|| after the settle time was
-  # 0.5766 (this file, seed 0) and 0.5730 (CI form) on git theory-analyze; seeds 1-3 (CI form) gave 0.265, 0.304,
-  # 0.519 (the noisy calibration decides it). The bound is the largest of seeds 0-3 plus 0.05 (a sixth of eps_f).
-  max_norm_g_after: {t: 30.0, le: 0.63}
+  # Proposition IV.1 gives no a-priori bound (tfservo analyze): the noise-robust odometry calibration brings
+  # ||I - J_hat^-1 J|| to 0.049 and eq. (18)'s ||I - d psi/d g (0)|| to 0.11 (delta1 = 0.96), but the estimate is
+  # biased at the reference (||psi(0)|| = 2.3 mm: s* is a noisy detection), so (17) holds on no ball and (19) fails.
+  # So the bound is a reviewed reference, re-reviewed on main after the minimal camera scene and the noise-robust
+  # calibration landed (2026-12-14): max ||g|| after the settle time was 0.328 (this file, seed 0) and 0.331 (CI form);
+  # seeds 1-3 gave 0.310, 0.310, 0.296 (this file) and 0.311, 0.312, 0.288 (CI form). The bound is the largest of
+  # seeds 0-3 in either form plus 0.05 (a sixth of eps_f) (was 0.63, from the calibration with eq. (18) = 4.5).
+  max_norm_g_after: {t: 30.0, le: 0.39}
   # With detection noise the estimate is not a function of g (Proposition IV.2 does not apply): z_hat stays at a
   # noise floor. est_noise (3 sigma of the injected noise plus the largest detection error through ||J_s_g^-1||,
   # 0.51 here, without the low-pass) exceeds eps_f = 0.3, so it could not tell a converged z_hat, or a platform at
   # rest, from the transverse manoeuvres (size ~eps_f) that go on when z_hat does not converge: it was no check.
-  # eps_f / 3 = 0.1 does tell them apart; reviewed: final ||z_hat|| 0.008 (seed 0) / 0.020 (CI form), seeds 1-3
-  # (CI) 0.004-0.036; rest excursion 0.043 / 0.034, seeds 1-3 0.011-0.025.
+  # eps_f / 3 = 0.1 does tell them apart; reviewed (2026-12-14): final ||z_hat|| 0.011 (seed 0) / 0.010 (CI form),
+  # seeds 1-3 0.005-0.018 / 0.003-0.017; rest excursion 0.026 / 0.026, seeds 1-3 0.030-0.040 / 0.030-0.045.
   final_norm_zhat: {le: 0.1}
   rest_excursion: {le: 0.1}
   # Issue 3's accuracy requirement for the image processing, against MuJoCo's exact camprojection.
@@ -51,7 +53,7 @@ expect:
 ci:
   duration: 30.0
   expect:
-    max_norm_g_after: {t: 20.0, le: 0.63}  # the reviewed references above
+    max_norm_g_after: {t: 20.0, le: 0.39}  # the reviewed references above
     final_norm_zhat: {le: 0.1}
     rest_excursion: {le: 0.1}
     detection_error_px: {median_le: 0.3, max_le: 1.0}
