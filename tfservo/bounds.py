@@ -2,7 +2,7 @@
 
 A bound may be a number or an arithmetic expression (+ - * / and parentheses) over these names. Known before the
 run (:mod:`tfservo.theory`, computed by :func:`tfservo.build` before the loop; None where the theory gives none,
-and a check against None fails):
+and a check against such a None fails, status ``fail``):
 
 - ``eps_f``: max_alpha ||f(alpha)|| (Proposition III.1 iii.a), the ultimate bound with ideal tracking;
 - ``cr_max``: ||c_r||_max over the scenario's motion script;
@@ -24,7 +24,8 @@ and a check against None fails):
   max detection error (rendered camera) plus 3 sigma of the injected pixel noise, in the signal's units.
   A camera whose detections carry such errors cannot bring z_hat below about this (0 for an exact sensor).
 
-Measured on the run, a consistency check only (no shipped scenario bounds a quantity with it alone):
+Measured on the run, a consistency check only (no shipped scenario bounds a quantity with it alone). A check whose
+bound needs it on a run too short to measure it is ``not_evaluated`` (:func:`tfservo.metrics.run_checks`), not failed:
 
 - ``gamma1_observed``: the run's max ||g_tilde|| / ||g|| after the settle time (Assumption IV.1's ratio where
   ||g|| >= 0.1 eps_f). It was called ``gamma1`` before; that name is refused with a pointer here.

@@ -6,6 +6,10 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 #: Exit codes: 0 ok, 1 an ``expect:`` check failed, 2 bad input (scenario, build), 3 the run failed or was interrupted.
 EXIT_OK, EXIT_CHECK, EXIT_INPUT, EXIT_RUN = 0, 1, 2, 3
@@ -16,13 +20,32 @@ def _err(msg: str) -> None:
 
 
 def _print_checks(checks: list[dict]) -> None:
+    """One line per check: ``[PASS]``, ``[FAIL]`` or ``[N/E]`` (not evaluated, with the reason)."""
+    from .metrics import FAIL, NOT_EVALUATED, check_status, count_statuses
+
     for c in checks:
+        status = check_status(c)
+        expr = f" ({c['bound_expr']})" if c.get("bound_expr") and not _is_number(c["bound_expr"]) else ""
+        if status == NOT_EVALUATED:
+            print(f"  [N/E]  {c['name']}: not evaluated, {c.get('reason') or 'no value'}{expr}")
+            continue
         v = c["value"]
         vs = f"{v:.4g}" if isinstance(v, float) else str(v)
         b = c["bound"]
         bs = f"{b:.4g}" if isinstance(b, float) else str(b)
-        expr = f" ({c['bound_expr']})" if c.get("bound_expr") and not _is_number(c["bound_expr"]) else ""
-        print(f"  [{'PASS' if c['passed'] else 'FAIL'}] {c['name']} = {vs} {c['op']} {bs}{expr}")
+        plain = (None, "value > bound", "differs")  # reasons the line itself shows
+        why = f"  ({c['reason']})" if status == FAIL and c.get("reason") not in plain else ""
+        print(f"  [{status.upper()}] {c['name']} = {vs} {c['op']} {bs}{expr}{why}")
+    n = count_statuses(checks)
+    print(f"  {n['pass']} passed, {n['fail']} failed, {n['not_evaluated']} not evaluated")
+
+
+def _warn_unevaluable(scn: Scenario) -> None:
+    """Before a run: the checks its duration leaves unevaluable (e.g. ``--set duration=10``)."""
+    from .metrics import unevaluable_checks
+
+    for line in unevaluable_checks(scn.expect, scn.duration):
+        print(f"tfservo: warning: check not evaluable, {line} (reported not evaluated)", file=sys.stderr)
 
 
 def _f(v: float | None, fmt: str = ".4f") -> str:
@@ -51,6 +74,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         _err(str(e))
         return EXIT_INPUT
     out = Path(args.out) if args.out else Path("runs") / scn.name
+    _warn_unevaluable(scn)
     print(f"tfservo: running {scn.name} ({scn.backend}, {scn.duration:g} s) -> {out}/")
     try:
         res = run_scenario(
@@ -86,8 +110,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         print("  expectations:")
         _print_checks(m["checks"])
     print(f"  outputs: {', '.join(sorted(p.name for p in out.iterdir()))}")
-    failed = [c for c in m["checks"] if not c["passed"]]
-    return EXIT_CHECK if args.check and failed else EXIT_OK
+    from .metrics import checks_ok
+
+    return EXIT_CHECK if (args.check or args.strict) and not checks_ok(m["checks"], strict=args.strict) else EXIT_OK
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -100,6 +125,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         out=Path(args.out) if args.out else None,
         record=args.record,
         overrides=args.set or [],
+        strict=args.strict,
     )
 
 
@@ -207,10 +233,13 @@ def _main(argv: list[str] | None) -> int:
     p = argparse.ArgumentParser(prog="tfservo", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run one scenario file")
-    r.add_argument("scenario")
+    r.add_argument("scenario", help="the scenario file (YAML, schema in tfservo/scenario.py)")
     r.add_argument("--out", help="output directory (default runs/NAME)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
     r.add_argument("--check", action="store_true", help="exit 1 when an expect: bound is violated")
+    r.add_argument(
+        "--strict", action="store_true", help="with --check (implied): a check not evaluated fails too (exit 1)"
+    )
     r.add_argument("--ci", action="store_true", help="apply the scenario's ci: block")
     r.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
     r.add_argument("--spawn", action="store_true", help="stream to a newly spawned Rerun viewer")
@@ -222,17 +251,20 @@ def _main(argv: list[str] | None) -> int:
     c.add_argument("--out", help="write each run's outputs under this directory")
     c.add_argument("--record", action="store_true", help="also write recording.rrd for each run")
     c.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override in every scenario")
+    c.add_argument("--strict", action="store_true", help="a check not evaluated fails its scenario too")
     c.set_defaults(func=cmd_check)
     a = sub.add_parser("analyze", help="the theory known before a run: analysis.json and analysis.png")
-    a.add_argument("scenario")
+    a.add_argument("scenario", help="the scenario file (YAML) to analyze")
     a.add_argument("--out", help="output directory (default runs/NAME/analysis)")
     a.add_argument("--run", metavar="RUN_DIR", help="a run's outputs (metrics.json, trajectory.csv) to compare")
     a.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
     a.add_argument("--ci", action="store_true", help="apply the scenario's ci: block")
     a.set_defaults(func=cmd_analyze)
     rp = sub.add_parser("report", help="combine run directories into one HTML or Markdown page")
-    rp.add_argument("dirs", nargs="+")
-    rp.add_argument("--out", default="report.html")
+    rp.add_argument("dirs", nargs="+", metavar="RUN_DIR", help="run directories (each with metrics.json), one row each")
+    rp.add_argument(
+        "--out", default="report.html", help="the page to write: .html (self-contained) or .md (default report.html)"
+    )
     rp.set_defaults(func=cmd_report)
     sw = sub.add_parser("sweep", help="run a scenario over a grid and random draws of its keys, into one table")
     sw.add_argument("sweep", help="the sweep file (YAML)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -118,68 +119,146 @@ def compute(
     }
 
 
+#: The status of a check: it held, it did not, or the run could not evaluate it (too short, quantity not measured).
+PASS, FAIL, NOT_EVALUATED = "pass", "fail", "not_evaluated"
+STATUSES = (PASS, FAIL, NOT_EVALUATED)
+#: Names a bound may use whose value is measured on the run (None when the run was too short to measure them).
+RUN_MEASURED_NAMES = ("gamma1_observed", "est_noise")
+
+
+def check_status(c: Mapping[str, Any]) -> str:
+    """A check's status, ``pass`` | ``fail`` | ``not_evaluated`` (from ``passed`` for metrics.json files that
+    predate ``status``)."""
+    status = c.get("status")
+    if status in STATUSES:
+        return str(status)
+    return PASS if c.get("passed") else FAIL
+
+
+def count_statuses(checks: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    """How many checks passed, failed and were not evaluated: ``{"pass": n, "fail": n, "not_evaluated": n}``."""
+    counts = dict.fromkeys(STATUSES, 0)
+    for c in checks:
+        counts[check_status(c)] += 1
+    return counts
+
+
+def checks_ok(checks: Sequence[Mapping[str, Any]], *, strict: bool = False) -> bool:
+    """No check failed (and, with ``strict``, none was left unevaluated)."""
+    bad = (FAIL, NOT_EVALUATED) if strict else (FAIL,)
+    return not any(check_status(c) in bad for c in checks)
+
+
+def unevaluable_checks(expect: Expect, duration: float) -> list[str]:
+    """Why checks of ``expect`` cannot be evaluated on a run of ``duration`` [s] (one line each), known before the
+    run: e.g. ``--set duration=10`` below the settle time ``max_norm_g_after.t``. Empty when every check can be."""
+    out = []
+    a = expect.max_norm_g_after
+    if a is not None and a.t >= duration:
+        names = "max_norm_g_after" + (" and segments_max_norm_g" if expect.segments_max_norm_g is not None else "")
+        out.append(f"{names}: the run lasts {duration:g} s and the check starts at t = {a.t:g} s")
+    for name in ("at_rest", "rest_excursion"):
+        if getattr(expect, name) is not None and duration < REST_WINDOW_S:
+            out.append(f"{name}: needs the last {REST_WINDOW_S:g} s of a run, the run lasts {duration:g} s")
+    return out
+
+
+def _missing_names(bound_spec: float | str, env: Mapping[str, Any]) -> list[str]:
+    """The names a bound expression uses that are None (or absent) in ``env``."""
+    if not isinstance(bound_spec, str):
+        return []
+    return [n for n in bounds.NAMES if re.search(rf"\b{n}\b", bound_spec) and env.get(n) is None]
+
+
+def _entry(name: str, value: Any, bound: Any, bound_expr: str, op: str, status: str, reason: str | None) -> dict:
+    """One check of metrics.json: ``passed`` stays for older readers (None when not evaluated)."""
+    passed = None if status == NOT_EVALUATED else status == PASS
+    e = {"name": name, "value": value, "bound": bound, "bound_expr": bound_expr, "op": op, "passed": passed}
+    e["status"] = status
+    if reason:
+        e["reason"] = reason
+    return e
+
+
+def _is_missing(v: Any) -> bool:
+    return v is None or (isinstance(v, float) and not np.isfinite(v))
+
+
 def run_checks(expect: Expect, m: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Evaluate an Expect block against metrics ``m``; one entry per expectation."""
+    """Evaluate an Expect block against metrics ``m``; one entry per expectation, each with ``status``
+    (``pass`` | ``fail`` | ``not_evaluated``, with a ``reason`` unless it passed) and ``passed`` (None when not
+    evaluated). A check is not evaluated when the run did not measure its value (it ended before the check's start,
+    or before the rest window) or its bound needs a run-measured quantity the run did not measure; a bound the
+    theory cannot give (an a-priori quantity that is None, a bound <= 0) fails."""
     env = m["theory"]
+    sim_s = m.get("sim_s")
+    ran = f"the run ends at {sim_s:g} s" if isinstance(sim_s, (int, float)) else "the run is too short"
     out = []
 
-    def le(name: str, value: Any, bound_spec: float | str) -> None:
+    def le(name: str, value: Any, bound_spec: float | str, why_missing: str) -> None:
+        missing = _missing_names(bound_spec, env)
         try:
             b = bounds.evaluate(bound_spec, env)
         except (ZeroDivisionError, KeyError, TypeError):  # TypeError: a quantity unknown for this run (None)
             b = float("nan")
-        ok = value is not None and np.isfinite(b) and b > 0 and value <= b
-        out.append(
-            {"name": name, "value": value, "bound": b, "bound_expr": str(bound_spec), "op": "<=", "passed": bool(ok)}
-        )
+        expr_s = str(bound_spec)
+        if _is_missing(value):
+            out.append(_entry(name, value, b, expr_s, "<=", NOT_EVALUATED, why_missing))
+        elif not np.isfinite(b) and missing and set(missing) <= set(RUN_MEASURED_NAMES):
+            why = f"the bound needs {', '.join(missing)}, not measured on this run ({ran})"
+            out.append(_entry(name, value, b, expr_s, "<=", NOT_EVALUATED, why))
+        elif not np.isfinite(b) or b <= 0:
+            why = f"no bound: {', '.join(missing)} unknown for this scenario" if missing else f"bound {b:g} is not > 0"
+            out.append(_entry(name, value, b, expr_s, "<=", FAIL, why))
+        else:
+            ok = value <= b
+            out.append(_entry(name, value, b, expr_s, "<=", PASS if ok else FAIL, None if ok else "value > bound"))
 
-    if expect.max_norm_g_after is not None:
-        le(
-            f"max_norm_g_after(t>={expect.max_norm_g_after.t:g})",
-            m["max_norm_g_after"]["value"],
-            expect.max_norm_g_after.le,
-        )
+    a = expect.max_norm_g_after
+    if a is not None:
+        le(f"max_norm_g_after(t>={a.t:g})", m["max_norm_g_after"]["value"], a.le, f"{ran}, before t = {a.t:g} s")
     if expect.final_norm_g is not None:
-        le("final_norm_g", m["final_norm_g"], expect.final_norm_g.le)
+        le("final_norm_g", m["final_norm_g"], expect.final_norm_g.le, "not measured")
     if expect.final_norm_zhat is not None:
-        le("final_norm_zhat", m["final_norm_zhat"], expect.final_norm_zhat.le)
+        le("final_norm_zhat", m["final_norm_zhat"], expect.final_norm_zhat.le, "not measured")
     if expect.est_error_max is not None:
-        le("est_error_max", m["est_error_max"], expect.est_error_max.le)
+        le("est_error_max", m["est_error_max"], expect.est_error_max.le, "not measured")
+    rest_why = f"needs the last {REST_WINDOW_S:g} s of a run, {ran}"
     if expect.rest_excursion is not None:
-        le("rest_excursion", m["rest_excursion"], expect.rest_excursion.le)
+        le("rest_excursion", m["rest_excursion"], expect.rest_excursion.le, rest_why)
     if expect.segments_max_norm_g is not None:
-        for s in m["segments"]:
-            if s["max_norm_g_after_settle"] is not None and s["t1"] > m["max_norm_g_after"]["t"]:
-                le(
-                    f"segment[{s['t0']:g},{s['t1']:g}].max_norm_g",
-                    s["max_norm_g_after_settle"],
-                    expect.segments_max_norm_g.le,
-                )
+        t_settle = m["max_norm_g_after"]["t"]
+        segs = [s for s in m["segments"] if s["max_norm_g_after_settle"] is not None and s["t1"] > t_settle]
+        for s in segs:
+            le(
+                f"segment[{s['t0']:g},{s['t1']:g}].max_norm_g",
+                s["max_norm_g_after_settle"],
+                expect.segments_max_norm_g.le,
+                "not measured",
+            )
+        if not segs:  # no segment reaches past the settle time: say so rather than check nothing
+            why = f"no motion segment after t = {t_settle:g} s: {ran}"
+            out.append(
+                _entry("segments_max_norm_g", None, None, str(expect.segments_max_norm_g.le), "<=", NOT_EVALUATED, why)
+            )
     if expect.at_rest is not None:
-        out.append(
-            {
-                "name": "at_rest",
-                "value": m["at_rest"],
-                "bound": expect.at_rest,
-                "bound_expr": "",
-                "op": "==",
-                "passed": m["at_rest"] == expect.at_rest,
-            }
-        )
+        if m.get("rest_excursion") is None:  # the run is shorter than the rest window: at_rest was not measured
+            out.append(_entry("at_rest", None, expect.at_rest, "", "==", NOT_EVALUATED, rest_why))
+        else:
+            st = PASS if m["at_rest"] == expect.at_rest else FAIL
+            out.append(_entry("at_rest", m["at_rest"], expect.at_rest, "", "==", st, None if st == PASS else "differs"))
     if expect.detection_error_px is not None:
         de = m.get("detection_error_px")
         for key, lim in (("median", expect.detection_error_px.median_le), ("max", expect.detection_error_px.max_le)):
             v = de.get(key) if de else None
-            out.append(
-                {
-                    "name": f"detection_error_px.{key}",
-                    "value": v,
-                    "bound": lim,
-                    "bound_expr": "",
-                    "op": "<=",
-                    "passed": v is not None and v <= lim,
-                }
-            )
+            if v is None:
+                why = "no rendered detection was compared with the exact projection"
+                out.append(_entry(f"detection_error_px.{key}", v, lim, "", "<=", NOT_EVALUATED, why))
+            else:
+                st = PASS if v <= lim else FAIL
+                out.append(
+                    _entry(f"detection_error_px.{key}", v, lim, "", "<=", st, None if st == PASS else "value > bound")
+                )
     return out
 
 

@@ -95,13 +95,17 @@ class Result:
 
     @property
     def checks(self) -> list[dict[str, Any]]:
-        """Each expectation: name, value, bound, bound_expr, op, passed."""
+        """Each expectation: name, value, bound, bound_expr, op, status (pass | fail | not_evaluated), reason,
+        passed."""
         return list(self.metrics.get("checks", []))
 
     @property
     def passed(self) -> bool:
-        """The run completed and every check passed (vacuously true without checks)."""
-        return self.error is None and not self.interrupted and all(c["passed"] for c in self.checks)
+        """The run completed and no check failed (vacuously true without checks; a check the run could not
+        evaluate, status ``not_evaluated``, is not a failure: :func:`tfservo.metrics.checks_ok` with ``strict``)."""
+        from .metrics import checks_ok
+
+        return self.error is None and not self.interrupted and checks_ok(self.checks)
 
     def save(self, out_dir: Path | str, *, trajectory: bool = True, figure: bool | None = None) -> Path:
         """Write ``scenario.resolved.yaml``, ``trajectory.csv``, ``figure.png`` and ``metrics.json`` to ``out_dir``.
@@ -119,17 +123,9 @@ class Result:
             os.replace(tmp, out / "trajectory.csv")
         want_figure = self.scenario.recording.figure if figure is None else figure
         if want_figure and len(self.trajectory) > 1:
-            from .figures import plot_run
+            from .figures import plot_result
 
-            m = self.metrics
-            plot_run(
-                self.trajectory,
-                out / "figure.png",
-                title=self.scenario.name,
-                eps_f=m["eps_f"],
-                bound=m.get("predicted_bound"),
-                segments=m.get("segments"),
-            )
+            plot_result(self, out / "figure.png")
         write_text_atomic(out / "metrics.json", json.dumps(self.metrics, indent=2, default=json_default) + "\n")
         return out
 

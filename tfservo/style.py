@@ -44,6 +44,10 @@ DETECTED = Style("detected", (255, 200, 0))
 PREDICTED = Style("predicted from ĝ", (230, 0, 230))
 #: the exact projection of the true markers, where the world knows it
 TRUE_PROJECTION = Style("true projection", (0, 200, 200))
+#: xi, the pan angle (figure.png's pan panel)
+XI = Style("ξ (pan angle)", (44, 160, 44))
+#: s_2 = s_m, the middle marker's signal that the pan law (eq. 23) drives to s_2*
+S_M = Style("s₂ = s_m (middle marker)", (140, 86, 75))
 
 #: every style by a short key
 ALL: dict[str, Style] = {
@@ -57,4 +61,6 @@ ALL: dict[str, Style] = {
     "detected": DETECTED,
     "predicted": PREDICTED,
     "true_projection": TRUE_PROJECTION,
+    "xi": XI,
+    "s_m": S_M,
 }
