@@ -61,6 +61,7 @@ MODULES = (
     "tfservo.style",
     "tfservo.figures",
     "tfservo.report",
+    "tfservo.runinfo",
     "tfservo.suite",
     "tfservo.cli",
     "tfservo.worlds",

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+from . import runinfo
 from .build import build
 from .camera import RenderedCamera
 from .interfaces import Observer
@@ -32,9 +33,9 @@ def run_scenario(
 ) -> Result:
     """Build and run ``scenario`` as ``tfservo run`` does, writing its files to ``out_dir`` (if given).
 
-    Outputs: ``scenario.resolved.yaml`` (first), ``trajectory.csv`` (streamed), ``recording.rrd`` (when ``record``
-    and the scenario's ``recording.enabled``; ``spawn``/``connect`` stream to a viewer), ``figure.png``,
-    ``metrics.json``. A run that fails or is interrupted still writes them. Build errors raise
+    Outputs: ``scenario.resolved.yaml`` and ``run.json`` (first), ``trajectory.csv`` (streamed), ``recording.rrd``
+    (when ``record`` and the scenario's ``recording.enabled``; ``spawn``/``connect`` stream to a viewer),
+    ``figure.png``, ``metrics.json``. A run that fails or is interrupted still writes them. Build errors raise
     :class:`tfservo.BuildError` before the loop starts. When nothing records the run and no ``observers`` are
     given, a rendered camera reads back only the pixels its detector needs (``RenderedCamera.keep_images``).
     """
@@ -42,6 +43,7 @@ def run_scenario(
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_text_atomic(out / "scenario.resolved.yaml", scenario.to_yaml())
+        runinfo.write(out, scenario)  # run.json: overrides, version, start time (tfservo.runinfo)
     sim = build(scenario, log=log)
     obs: list[Observer] = [ProgressBar()] if progress else []
     if out is not None:

@@ -21,6 +21,7 @@ from pydantic import (
     ConfigDict,
     Discriminator,
     Field,
+    PrivateAttr,
     Tag,
     TypeAdapter,
     ValidationError,
@@ -374,6 +375,13 @@ class Scenario(_Strict):
     recording: Recording = Recording()  #: the optional outputs
     expect: Expect = Expect()  #: the checks
     ci: dict[str, Any] | None = None  #: overrides for ``tfservo check --ci`` (same keys as the top level)
+    _origin: dict[str, Any] = PrivateAttr(default_factory=dict)  # set by from_dict; not part of the file
+
+    @property
+    def origin(self) -> dict[str, Any]:
+        """Where this scenario came from (not a scenario key): ``source`` (the file or "scenario"), ``overrides``
+        (the ``--set`` strings, in order) and ``ci`` (its ``ci:`` block applied); empty when built directly."""
+        return dict(self._origin)
 
     @field_validator("backend")
     @classmethod
@@ -581,9 +589,11 @@ def from_dict(
     if base_dir is not None and isinstance(motion, dict) and isinstance(motion.get("file"), str):
         motion["file"] = str((Path(base_dir) / motion["file"]).resolve())
     try:
-        return Scenario.model_validate(data)
+        scn = Scenario.model_validate(data)
     except ValidationError as e:
         raise ScenarioError(f"{source}: {_one_line(e)}") from None
+    scn._origin = {"source": source, "overrides": list(overrides), "ci": bool(ci)}  # for run.json (tfservo.runinfo)
+    return scn
 
 
 def load(path: Path | str, *, overrides: Sequence[str] = (), ci: bool = False) -> Scenario:
