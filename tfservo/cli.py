@@ -230,6 +230,12 @@ def _main(argv: list[str] | None) -> int:
         from .bench import main as bench_main
 
         return bench_main(argv[1:])
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``tfservo`` argument parser (every subcommand but ``bench``, which has its own: :mod:`tfservo.bench`)."""
     p = argparse.ArgumentParser(prog="tfservo", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run one scenario file")
@@ -277,8 +283,7 @@ def _main(argv: list[str] | None) -> int:
     sw.add_argument("--max-runs", type=int, metavar="N", help="stop after the tasks holding N runs (resume later)")
     sw.set_defaults(func=cmd_sweep)
     sub.add_parser("bench", help="timed cases beside their floors (tfservo bench -h)")
-    args = p.parse_args(argv)
-    return args.func(args)
+    return p
 
 
 if __name__ == "__main__":

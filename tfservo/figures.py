@@ -78,21 +78,28 @@ def _tick_step(duration: float) -> float:
     return float(10 ** math.ceil(math.log10(duration / 9)))
 
 
-def plot_run(
+def plot_run(traj: Mapping[str, np.ndarray], out_png: Path | str, *, dpi: int = 120, **kwargs: Any) -> Path:
+    """Write the run figure (:func:`render_run`, same keywords) to ``out_png`` and return its path."""
+    out_png = Path(out_png)
+    fig = render_run(traj, **kwargs)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=dpi)  # Agg canvas, chosen by the file type
+    return out_png
+
+
+def render_run(
     traj: Mapping[str, np.ndarray],
-    out_png: Path | str,
     *,
     title: str,
     eps_f: float,
     bound: float | None = None,
     segments: list[dict] | None = None,
-    dpi: int = 120,
     caption: str | None = None,
     lines: Sequence[BoundLine] = (),
     pan: bool = False,
     signal_units: str = "metric",
-) -> Path:
-    """Write the run figure to ``out_png`` and return its path.
+) -> Figure:
+    """The run figure (a matplotlib Figure, no pyplot).
 
     ``traj``: trajectory.csv columns as arrays (t [s], norm_g, norm_zhat, om_*, or_*, ghat_*, and with ``pan`` xi
     [rad], s_m); ``eps_f``: the transverse-function bound (Proposition III.1); ``bound``: Proposition IV.1 with the
@@ -101,7 +108,6 @@ def plot_run(
     those with c_r != 0 are shaded and labelled; ``caption``: the parameter line under the figure; ``pan``: add the
     xi / s_2 panel (``signal_units``: ``metric`` or ``pixels``, the unit of s_m).
     """
-    out_png = Path(out_png)
     t = np.asarray(traj["t"], dtype=float)
     n = len(t)
     g_om = _col(traj, "om_x", "om_y", "om_theta")
@@ -267,10 +273,7 @@ def plot_run(
     )
     if caption:
         fig.supxlabel("\n".join(textwrap.wrap(caption, 120)), fontsize=8, color="#333")
-
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=dpi)  # Agg canvas, chosen by the file type
-    return out_png
+    return fig
 
 
 def _check_note(c: Mapping[str, Any] | None) -> str:
@@ -337,15 +340,17 @@ def bound_lines(scn: Scenario, metrics: Mapping[str, Any]) -> list[BoundLine]:
 def plot_result(result: Result, out_png: Path | str, *, dpi: int = 120) -> Path:
     """figure.png of a :class:`tfservo.simulation.Result`: :func:`plot_run` with the scenario's title, caption,
     bounds and (pan runs) the xi / s_2 panel."""
-    scn, m = result.scenario, result.metrics
-    return plot_run(
-        result.trajectory,
-        out_png,
+    return plot_run(result.trajectory, out_png, dpi=dpi, **figure_kwargs(result.scenario, result.metrics))
+
+
+def figure_kwargs(scn: Scenario, m: Mapping[str, Any]) -> dict[str, Any]:
+    """The keywords of :func:`render_run` for a run of ``scn`` with metrics ``m``: title (the description,
+    shortened), caption, eps_f, the bounds, the segments, the pan panel."""
+    return dict(
         title=short_title(scn.description) or scn.name,
         eps_f=m["eps_f"],
         bound=m.get("predicted_bound"),
         segments=m.get("segments"),
-        dpi=dpi,
         caption=caption_of(scn, m),
         lines=bound_lines(scn, m),
         pan=scn.camera.pan.mode == "track",

@@ -261,7 +261,7 @@ _LEFT = ("run", "status", "overrides", "files")
 
 
 def _cls(status: str) -> str:
-    return {RUN_PASS: "st-pass", PASS: "st-pass", RUN_FAIL: "st-fail", RUN_NOT_EVALUATED: "st-ne"}.get(
+    return {RUN_PASS: "st-pass", RUN_FAIL: "st-fail", RUN_NOT_EVALUATED: "st-ne", NOT_EVALUATED: "st-ne"}.get(
         status, "st-other"
     )
 
