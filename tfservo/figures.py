@@ -122,7 +122,7 @@ def render_run(
     else:
         ax_n, ax_p = fig.subplots(2, 1, gridspec_kw={"height_ratios": [1, 1.55]})
         ax_x = None
-    fig.suptitle(title, fontsize=11.5, fontweight="semibold")
+    fig.suptitle(title, fontsize=11.5, fontweight="bold")
     t_end = float(t[-1]) if n else 1.0
 
     # --- top: norms versus time

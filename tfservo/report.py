@@ -28,11 +28,9 @@ from .metrics import FAIL, NOT_EVALUATED, PASS, STATUSES, check_status, count_st
 
 # Summary columns: (metrics key, header, format)
 COLUMNS = (
-    ("eps_f", "ε_f", "{:.3g}"),
     ("max_norm_g_after", "max ‖g‖ after t", "{:.3g}"),
     ("final_norm_zhat", "final ‖ẑ‖", "{:.3g}"),
     ("at_rest", "at rest", "{}"),
-    ("est_error_max", "est. err. max", "{:.3g}"),
     ("gamma1_observed", "γ1 observed", "{:.3g}"),
     ("wall_s", "wall [s]", "{:.2f}"),
 )
