@@ -383,6 +383,14 @@ class Scenario(_Strict):
         (the ``--set`` strings, in order) and ``ci`` (its ``ci:`` block applied); empty when built directly."""
         return dict(self._origin)
 
+    def __eq__(self, other: object) -> bool:
+        """Equal when every field is: where a scenario came from (:attr:`origin`) is not compared."""
+        if not isinstance(other, BaseModel):
+            return NotImplemented
+        return type(self) is type(other) and self.__dict__ == other.__dict__
+
+    __hash__ = BaseModel.__hash__
+
     @field_validator("backend")
     @classmethod
     def _backend(cls, v: str) -> str:
