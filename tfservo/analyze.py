@@ -24,7 +24,7 @@ import numpy as np
 
 from . import se2, theory
 from .build import build
-from .metrics import GAMMA1_FLOOR_FRAC
+from .metrics import GAMMA1_FLOOR_FRAC, checks_ok
 from .scenario import Scenario
 from .trajectory import Trajectory
 
@@ -183,7 +183,7 @@ def measured(run_dir: Path, a: dict[str, Any]) -> dict[str, Any]:
         "max_yaw_step_after": float(yaw[after].max()) if np.any(after) else None,
         "predicted_max_alpha_step": disc.get("max_alpha_step"),
         "predicted_max_yaw_step": disc.get("max_yaw_step"),
-        "checks_passed": bool(all(c.get("passed") for c in m.get("checks", []))) if m.get("checks") else None,
+        "checks_passed": checks_ok(m["checks"]) if m.get("checks") else None,  # not evaluated: not failed
     }
     if m.get("scenario") not in (None, a["scenario"]):
         a["warnings"].append(f"--run {run_dir} is a run of {m.get('scenario')!r}, not of {a['scenario']!r}")

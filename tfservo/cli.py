@@ -94,7 +94,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(
         f"  eps_f = {_f(m['eps_f'])}  max ||g|| after t={mg['t']:g}s = {_f(mg['value'])}  "
         f"final ||g|| = {_f(m['final_norm_g'])}  final ||zhat|| = {_f(m['final_norm_zhat'], '.2e')}  "
-        f"at rest: {m['at_rest']}"
+        f"at rest: {m['at_rest'] if m.get('rest_excursion') is not None else 'n/a'}"
     )
     print(
         f"  est. error max/rms = {_f(m['est_error_max'])}/{_f(m['est_error_rms'])}  "
