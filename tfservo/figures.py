@@ -302,7 +302,13 @@ def caption_of(scn: Scenario, metrics: Mapping[str, Any]) -> str:
     if k is not None:
         k_text += f" (k = {k:.3g} 1/s)"
     pan = scn.camera.pan
-    pan_text = f"pan track, k_s = {pan.ks}" if pan.mode == "track" else "pan fixed"
+    ks = metrics.get("k_s")
+    ks_text = f"auto = {ks:.3g}" if pan.ks == "auto" and isinstance(ks, (int, float)) else f"{pan.ks}"
+    pan_text = f"pan track, k_s = {ks_text}" if pan.mode == "track" else "pan fixed"
+    cam = scn.camera
+    sensor = [f"signal in {cam.units}"] if cam.units != "metric" else []
+    sensor += [f"noise {cam.noise_px:g} px"] if cam.noise_px else []
+    sensor += [f"low-pass {cam.lowpass_hz:g} Hz"] if cam.lowpass_hz else []
     sim_s = metrics.get("sim_s")
     dur = f"{scn.duration:g} s" + (f" (ran {sim_s:.3g} s)" if sim_s and sim_s < scn.duration - 0.5 else "")
     parts = [
@@ -314,6 +320,7 @@ def caption_of(scn: Scenario, metrics: Mapping[str, Any]) -> str:
         k_text,
         f"control {scn.controller.rate_hz:g} Hz, camera {scn.camera.rate_hz:g} Hz",
         pan_text,
+        *sensor,
     ]
     return " · ".join(parts)
 
