@@ -24,9 +24,11 @@ import numpy as np
 from . import kernels, metrics, theory
 from .build import build
 from .calibration import Calibration
+from .camera import marker_radius
 from .control import PanTracker, TFController
 from .estimators import ModelFreeEstimator, TrueEstimator
 from .scenario import Scenario
+from .sensor import IMAGE_BORDER_PX, MIN_MARKER_AREA_PX
 from .trajectory import COLUMNS, INDEX, Trajectory
 
 V = kernels.VECTOR
@@ -178,7 +180,9 @@ def _loop(
     n_steps = int(round(scn.duration * rate))
     cam_period = 1.0 / scn.camera.rate_hz
     cam = scn.camera
-    fx, cx, tan = float(intr.fx), float(intr.cx), float(intr.half_fov_tan)
+    fx, cx = float(intr.fx), float(intr.cx)
+    lim = (intr.width, intr.height, marker_radius(scn), MIN_MARKER_AREA_PX, IMAGE_BORDER_PX)
+    limits = (fx, *(float(v) for v in lim))
     points = [(float(x), float(y)) for x, y in geom.points_t]
     g_tr = (float(geom.g_tr[0]), float(geom.g_tr[1]), float(geom.g_tr[2]))
     eps, eta, K = ctrl.tf.epsilon, ctrl.tf.eta, tuple(float(k) for k in np.asarray(ctrl.K).ravel())
@@ -231,13 +235,11 @@ def _loop(
             gts = kernels.g_ts(V, g_tr, g, geom.d, geom.lateral, xi)
             u, ok = [], []
             for j, (X, Y) in enumerate(kernels.points_in_camera(V, gts, points)):
-                front = X > 1e-6
                 u_j = cx - fx * (Y / X)
-                inside = np.abs(Y / np.where(front, X, 1.0)) <= tan
                 if noise is not None:
                     u_j = u_j + noise[frame_i, :, j]
                 u.append(u_j)
-                ok.append(front & inside)
+                ok.append(kernels.marker_detected(V, X, Y, *limits))  # the projection camera's test
             frame_i += 1
             all_ok = ok[0] & ok[1] & ok[2]
             n_valid = ok[0].astype(float) + ok[1] + ok[2]

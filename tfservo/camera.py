@@ -19,6 +19,7 @@ from .interfaces import World
 
 if TYPE_CHECKING:
     from .build import BuildContext
+    from .scenario import Scenario
     from .vision import MarkerTracker
 
 
@@ -72,23 +73,37 @@ class _Camera:
 
 @dataclass
 class ProjectionCamera(_Camera):
-    """The analytic sensor: s = phi(g_ts) from the world's true g_ts, plus optional pixel noise."""
+    """The analytic sensor: s = phi(g_ts) from the world's true g_ts, plus optional pixel noise.
+
+    It sees what the rendered camera's detector would (:func:`tfservo.kernels.marker_detected`): a marker sphere
+    of ``marker_radius`` [m] is detected only when its whole image lies inside the image (``border_px`` from the
+    border) and covers at least ``min_area_px`` [px^2]; a far or out-of-view target is lost, as with the renderer.
+    """
+
+    marker_radius: float = sensor.DEFAULT_MARKER_RADIUS_M  #: radius of the marker spheres [m]
+    min_area_px: float = sensor.MIN_MARKER_AREA_PX  #: the detector's smallest marker image [px^2]
+    border_px: float = sensor.IMAGE_BORDER_PX  #: a marker image closer than this to the border is clipped [px]
 
     def __post_init__(self) -> None:
         self._points = tuple((float(x), float(y)) for x, y in self.geom.points_t)
         i = self.intr
-        self._fx, self._cx, self._cy, self._tan = float(i.fx), float(i.cx), float(i.cy), float(i.half_fov_tan)
+        self._fx, self._cx, self._cy = float(i.fx), float(i.cx), float(i.cy)
+        self._limits = (
+            float(i.fx), float(i.width), float(i.height), float(self.marker_radius), float(self.min_area_px),
+            float(self.border_px),
+        )  # fmt: skip
 
     def measure(self, world: World) -> Measurement:
         """The exact projection s = Y/X from the world's true g_ts (phi, section V), u = c_x - f_x s, Gaussian
-        pixel noise on u; NaN pixels where a point is behind the camera or outside the horizontal field of view."""
+        pixel noise on u; NaN pixels where a point is not detectable (behind the camera, its image not wholly
+        inside the image, or smaller than the detector accepts)."""
         x, y, th = world.g_ts().tolist()
-        fx, cx, cy, tan = self._fx, self._cx, self._cy, self._tan
+        fx, cx, cy = self._fx, self._cx, self._cy
+        o, lim = kernels.SCALAR, self._limits
         u_true, ok = [], []
-        for X, Y in kernels.points_in_camera(kernels.SCALAR, (x, y, th), self._points):
-            front = X > 1e-6
+        for X, Y in kernels.points_in_camera(o, (x, y, th), self._points):
             u_true.append(cx - fx * (Y / X if X != 0.0 else math.copysign(math.inf, Y)))
-            ok.append(front and abs(Y / (X if front else 1.0)) <= tan)
+            ok.append(bool(kernels.marker_detected(o, X, Y, *lim)))
         u = u_true
         if self.noise_px > 0:
             n = self.rng.normal(0.0, self.noise_px, 3).tolist()
@@ -182,10 +197,18 @@ class RenderedCamera(_Camera):
         return Measurement(to_units(px[:, 0], self.intr, self.units), valid, px, image, true_px, det.uv)
 
 
+def marker_radius(scn: Scenario) -> float:
+    """The target's marker radius [m]: ``target.marker_radius``, else ``physics.marker_radius`` (its old name),
+    else the model's (:data:`tfservo.sensor.DEFAULT_MARKER_RADIUS_M`)."""
+    r = scn.target.marker_radius if scn.target.marker_radius is not None else scn.physics.marker_radius
+    return float(r) if r is not None else sensor.DEFAULT_MARKER_RADIUS_M
+
+
 def make_projection(ctx: BuildContext) -> ProjectionCamera:
-    """``camera.sensor: projection`` (the kinematic backend's only sensor): the analytic camera."""
+    """``camera.sensor: projection`` (the kinematic backend's only sensor): the analytic camera, with the
+    rendered detector's field of view and smallest marker image."""
     c = ctx.scenario.camera
-    return ProjectionCamera(ctx.geometry, ctx.intrinsics, c.units, c.noise_px, ctx.rng)
+    return ProjectionCamera(ctx.geometry, ctx.intrinsics, c.units, c.noise_px, ctx.rng, marker_radius(ctx.scenario))
 
 
 def make_rendered(ctx: BuildContext) -> RenderedCamera:

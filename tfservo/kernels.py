@@ -213,6 +213,35 @@ def points_in_camera(o: Ops, g_ts_: GLike, points: Sequence[tuple[float, float]]
     return [(g_st[0] + c * px - s * py, g_st[1] + s * px + c * py) for px, py in points]
 
 
+def marker_detected(
+    o: Ops, X: Num, Y: Num, fx: float, width: float, height: float, radius_m: float, min_area_px: float,
+    border_px: float,
+) -> Num:  # fmt: skip
+    """Whether the detector (:mod:`tfservo.vision`) finds a marker sphere of radius ``radius_m`` [m] centred at
+    (X, Y) [m] in F_s, at the optical centre's height, in a ``width`` x ``height`` [px] image of focal ``fx`` [px].
+
+    Its image is an ellipse (tfservo.vision's docstring) with minor semi-axis b = f_x R / sqrt(X^2 - R^2) [px] and
+    major semi-axis b sqrt(1 + x^2) along u, x = Y / X, centred near u = c_x - f_x x. Detected when the sphere is in
+    front (X > R), the ellipse's area pi b^2 sqrt(1 + x^2) is at least ``min_area_px`` and the whole ellipse stays
+    ``border_px`` inside the image (the detector refuses blobs touching the border). True/False, or a bool array.
+    """
+    front = X > radius_m
+    Xs = o.where(front, X, 1.0)
+    x = Y / Xs
+    b2 = (fx * radius_m) ** 2 / o.where(front, X * X - radius_m * radius_m, 1.0)
+    e = o.sqrt(1.0 + x * x)
+    b = o.sqrt(b2)
+    a = b * e
+    u = 0.5 * width - fx * x
+    return (
+        front
+        & (PI * b2 * e >= min_area_px)
+        & (u - a >= border_px)
+        & (u + a <= width - border_px)
+        & (b <= 0.5 * height - border_px)
+    )
+
+
 # -------------------------------------------------------------------------------------------- estimator
 def model_free(
     o: Ops, J_inv: Sequence[Num], s_star: Sequence[Num], J_xi: Sequence[Num], xi_star: Num, s: GLike, xi: Num

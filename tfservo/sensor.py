@@ -16,6 +16,16 @@ from . import se2
 
 POINT_NAMES = ("L", "M", "R")
 
+#: Radius of the target's marker spheres [m] when a scenario sets none (``target.marker_radius``): the model's
+#: (models/scene.xml, default class ``marker``; tests/test_faults.py checks they agree).
+DEFAULT_MARKER_RADIUS_M = 0.03
+#: The detector's smallest accepted marker image, weighted area sum(w) / 255 [px^2] (``DetectorParams.min_area_px``
+#: of :mod:`tfservo.vision`; a sphere's image of radius ~1 px). The projection camera drops smaller markers too.
+MIN_MARKER_AREA_PX = 3.0
+#: A marker image reaching within this many pixels of the image border is clipped, hence invalid
+#: (``DetectorParams.border_px``); the projection camera applies the same margin.
+IMAGE_BORDER_PX = 1
+
 
 @dataclass(frozen=True)
 class Intrinsics:

@@ -37,6 +37,8 @@ from typing import NamedTuple, Protocol
 import cv2
 import numpy as np
 
+from .sensor import IMAGE_BORDER_PX, MIN_MARKER_AREA_PX
+
 POINT_NAMES = ("L", "M", "R")
 #: Channel (in RGB order) that identifies each point: L red, M green, R blue.
 POINT_CHANNELS = {"L": 0, "M": 1, "R": 2}
@@ -48,7 +50,7 @@ class DetectorParams:
 
     weight_floor: int = 12
     """Dominance below this counts as background (rejects compression/lighting tint) [0..255]."""
-    min_area_px: float = 3.0
+    min_area_px: float = MIN_MARKER_AREA_PX
     """Smallest accepted weighted area, sum(w) / 255 [px^2]."""
     second_blob_ratio: float = 0.1
     """A second blob of the same colour heavier than this fraction of the first makes the marker invalid."""
@@ -56,7 +58,7 @@ class DetectorParams:
     """Accepted axis ratio = margin x the sphere's perspective elongation sqrt(1 + x^2 + y^2)."""
     max_skewness: float = 0.3
     """Largest accepted ``|third standardised moment|`` along the blob's principal axes (0 for an ellipse)."""
-    border_px: int = 1
+    border_px: int = IMAGE_BORDER_PX
     """A blob reaching within this many pixels of the image border is clipped, hence invalid."""
     small_blob_px: float = 15.0
     """Below this weighted area [px^2] (a sphere's image under ~2.2 px in radius) a blob is too few pixels for the
