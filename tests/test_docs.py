@@ -38,6 +38,7 @@ MODULES = (
     "tfservo.camera",
     "tfservo.sensor",
     "tfservo.vision",
+    "tfservo.faults",
     "tfservo.se2",
     "tfservo.registry",
     "tfservo.metrics",

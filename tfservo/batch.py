@@ -85,6 +85,8 @@ def check_supported(scn: Scenario) -> None:
         raise BatchUnsupported(f"estimator.kind: the batched path has model_free and true (got {scn.estimator.kind})")
     if scn.controller.kind != "tf":
         raise BatchUnsupported(f"controller.kind: the batched path has tf (got {scn.controller.kind})")
+    if scn.faults.active:
+        raise BatchUnsupported("faults: the batched path has no faults (tfservo/faults.py runs them one by one)")
 
 
 def run_batch(

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from . import se2, sensor, theory
+from . import faults, se2, sensor, theory
 from .calibration import Calibration
 from .camera import LowPass
 from .control import PanTracker
@@ -138,10 +138,11 @@ def _build(
     g_om0 = se2.compose(np.zeros(3), np.asarray(scn.robot.initial_error, dtype=float))
     ctx.world.reset(np.zeros(3), g_om0, scn.robot.initial_xi)
     lowpass = LowPass(scn.camera.lowpass_hz) if scn.camera.lowpass_hz else None
+    run_world, run_camera = faults.wrap(scn, ctx.world, ctx.camera, ctx.intrinsics)  # after the calibration
     return Simulation(
         scn,
-        ctx.world,
-        ctx.camera,
+        run_world,
+        run_camera,
         estimator,
         controller,
         pan,
@@ -153,6 +154,7 @@ def _build(
         prior=prior,
         build_s=time.perf_counter() - t0,
         log=ctx.log,
+        on_lost=faults.lost_policy(scn, ctx.intrinsics),
     )
 
 

@@ -29,6 +29,7 @@ from pydantic import (
 )
 
 from . import bounds, expr
+from .faults import Faults
 from .registry import REGISTRY
 from .worlds.physics import PhysicsParams
 
@@ -153,8 +154,9 @@ class Target(_Strict):
     b: PosFloat = 0.25  #: height of the apex M along i_t (m)
     g_tr: Vec3 = (-2.5, 0.0, 0.0)  #: the reference F_r in the target frame F_t (m, m, rad)
     motion: MotionSpec = SegmentsSpec()  #: c_r(t) of F_r: a motion spec, or a plain list of segments
-    #: radius of the marker spheres (m), MuJoCo backend; None: the model's (models/scene.xml, 0.03 m: 1.2 px in a
-    #: 320x240 image at 4 m, 2.4 px at 640x480); ``physics.marker_radius`` is its old name
+    #: radius of the marker spheres (m): the rendered markers and the projection camera's smallest detectable image;
+    #: None: the model's (models/scene.xml, 0.03 m: 1.2 px in a 320x240 image at 4 m, 2.4 px at 640x480);
+    #: ``physics.marker_radius`` is its old name
     marker_radius: PosFloat | None = None
 
     @field_validator("motion", mode="before")
@@ -371,6 +373,7 @@ class Scenario(_Strict):
     estimator: Estimator = Estimator()  #: the pose estimator
     controller: Controller = Controller()  #: the platform's feedback
     physics: PhysicsParams = PhysicsParams()  #: MuJoCo backend only (tfservo/worlds/physics.py)
+    faults: Faults = Faults()  #: injected faults and the lost-target policy (tfservo/faults.py)
     recording: Recording = Recording()  #: the optional outputs
     expect: Expect = Expect()  #: the checks
     ci: dict[str, Any] | None = None  #: overrides for ``tfservo check --ci`` (same keys as the top level)

@@ -26,6 +26,8 @@ import numpy as np
 from . import kernels
 from .calibration import Calibration, EstimationError
 from .camera import LowPass, Measurement
+from .control import ControlOutput
+from .faults import LostPolicy
 from .interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
 from .scenario import Scenario
 from .sensor import Geometry
@@ -188,6 +190,7 @@ class Simulation:
     build_s: float = 0.0
     log: Callable[[str], None] = print
     clock: StageClock | None = None  #: per-stage time accounting (``tfservo bench``); None: off, no cost
+    on_lost: LostPolicy | None = None  #: what the loop does while the target is lost (None: ``fail``)
 
     def __post_init__(self) -> None:
         from .observers import MetricsObserver
@@ -209,6 +212,8 @@ class Simulation:
         self._s_held: np.ndarray | None = None
         self._g_hat = np.zeros(3)
         self._n_valid = 3
+        self._lost = False  # the latest frame had fewer than three valid points
+        self._out: ControlOutput | None = None  # the latest command
         self._warnings: dict[str, int] = {}
         self._started = False
         self._oracle = False
@@ -270,7 +275,10 @@ class Simulation:
         est = self.estimator
         if clk is not None:
             clk.lap("bookkeeping")
-        if self._oracle:
+        policy = self.on_lost.policy if self.on_lost is not None and self._lost else "fail"
+        if policy != "fail":  # hold, stop: the last estimate (faults.on_lost)
+            g_hat = self._g_hat
+        elif self._oracle:
             g_hat = cast(OracleEstimator, est).estimate_true(g)
         else:
             try:
@@ -283,12 +291,20 @@ class Simulation:
         if clk is not None:
             clk.lap("estimation")
         c_r_ff = self.motion.c_r(t) if self.scenario.controller.feedforward else None
-        out = self.controller.step(g_hat, self.dt, c_r_ff)
+        if policy == "stop" and self._out is not None:  # the platform stops, alpha and z_hat are held
+            out = ControlOutput(0.0, 0.0, 0.0, self._out.z_hat, self._out.alpha, False)
+        else:
+            out = self.controller.step(g_hat, self.dt, c_r_ff)
+        self._out = out
         if out.saturated:
             self.saturated_steps += 1
             if self.saturated_steps == 1:
                 self.event(t, "warn", "velocity saturation active")
-        v_xi = self.pan.step(s, xi, out.v2)
+        if policy == "stop":
+            assert self.on_lost is not None
+            v_xi = self.on_lost.search_v_xi  # toward the side the target was last seen
+        else:
+            v_xi = self.pan.step(s, xi, out.v2)
         if clk is not None:
             clk.lap("control")
         gh_l, z_l = g_hat.tolist(), out.z_hat.tolist()
@@ -356,6 +372,9 @@ class Simulation:
                 obs.on_frame(t, meas)
                 clk.lap(getattr(obs, "stage", "bookkeeping"))
         self._check_warnings(t)
+        if self.on_lost is not None:
+            self.on_lost.observe(meas)
+        self._lost = n_valid != len(meas.valid)
         if n_valid == len(meas.valid):
             s_new = meas.s
             if self.lowpass is not None:
