@@ -8,7 +8,11 @@ from conftest import SCENARIOS, assert_close, run
 
 from tfservo import batch, scenario
 
-KINEMATIC = sorted(p.stem for p in SCENARIOS.glob("*.yaml") if scenario.load(p).backend == "kinematic")
+KINEMATIC = sorted(
+    p.stem
+    for p in SCENARIOS.glob("*.yaml")
+    if (scn := scenario.load(p)).backend == "kinematic" and not scn.faults.active  # faults run one by one
+)
 SKIP_KEYS = {"wall_s", "real_time_factor", "events"}
 # eps = 0.05 started 1.3 from the reference (member 2): the law turns alpha by up to ~2 rad a step in the transient,
 # and numpy's and math's sin/cos differ in the last ulp: the two paths part by ~2e-12 over the 3000 steps.

@@ -167,7 +167,10 @@ def test_noise_and_units():
 
 def test_dropout_rate():
     """Each point is lost with probability p, independently: 3000 frames x 3 points at p = 0.2."""
+    cam = faulty(Faults(dropout=0.9))
+    assert cam.measure(None).all_valid  # never the first frame: a run needs it whole
     cam = faulty(Faults(dropout=0.2))
+    cam.measure(None)
     valid = np.array([cam.measure(None).valid for _ in range(3000)])
     assert (1 - valid).mean() == pytest.approx(0.2, abs=4 * math.sqrt(0.2 * 0.8 / 9000))
     frames_lost = (~valid.all(1)).mean()  # 1 - 0.8^3 = 0.488
@@ -303,7 +306,7 @@ def test_margins_are_what_the_docstrings_say():
 # ------------------------------------------------------------------------- no NaN, even under severe faults
 SEVERE = {
     "noise_px=30": ["faults.noise_px=30"],
-    "dropout=0.9": ["faults.dropout=0.9"],  # the first frame is lost: fails at t = 0
+    "dropout=0.9": ["faults.dropout=0.9"],  # 97 % of the frames lost: fails after 1 s
     "dropout=0.5+stop": ["faults.dropout=0.5", "faults.on_lost=stop", "camera.max_lost_s=2"],
     "latency_frames=60": ["faults.latency_frames=60"],
     "wheel_scale=5": ["faults.wheel_scale=5"],
@@ -443,3 +446,31 @@ def test_readme_faults_block_runs():
     res = run(tfservo.scenario.from_dict(data, source="README"))
     assert res.scenario.faults.on_lost == "stop" and len(res.scenario.faults.occluders) == 1
     assert res.error is None and res.metrics["detections_lost"] > 0
+
+
+def test_mujoco_wheel_scale_is_a_larger_wheel_in_the_model():
+    """MuJoCo: faults.wheel_scale = 1.2 builds 0.12 m wheels while the controller and odometry keep 0.1 m; driving
+    v1 = 0.3 m/s for 2 s goes 1.2 x as far as with the nominal wheels (both start from rest through the same
+    motor transient, whose lost distance scales with r as well: 2 % allowed for the heavier wheels' dynamics) and
+    the odometry reads the commanded 1 x. The pan backlash is the generic wrapper's, around the MuJoCo world."""
+    pytest.importorskip("mujoco")
+    far = {}
+    for k in (1.0, 1.2):
+        scn = tfservo.load_scenario(
+            SCENARIOS / "mujoco_fig4_pan_fixed_target.yaml",
+            overrides=["camera.sensor=projection", f"faults.wheel_scale={k}", "faults.pan_backlash=0.02"],
+            ci=True,
+        )
+        w = tfservo.build(scn, log=lambda m: None).world
+        assert isinstance(w, FaultyWorld) and w.wheel_scale == 1.0  # the model has the scale, not the wrapper
+        inner = w.inner
+        assert inner.params.wheel_radius == pytest.approx(0.1)
+        assert inner.model.geom("wheel_left_collision").size[0] == pytest.approx(0.1 * k)
+        w.reset(np.zeros(3), np.zeros(3), 0.0)
+        odo0 = w.odometry()
+        w.apply(0.3, 0.0, 0.0)
+        w.advance(2.0)
+        far[k] = (w.g_om()[0], w.odometry()[0] - odo0[0])
+        w.close()
+    assert far[1.2][0] / far[1.0][0] == pytest.approx(1.2, abs=0.02)
+    assert far[1.2][1] / far[1.0][1] == pytest.approx(1.0, abs=0.02)

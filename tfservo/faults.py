@@ -6,12 +6,14 @@ parts are built and calibrated, so the calibration sees the fault-free system):
 
 - camera faults (:class:`FaultyCamera`), applied to each frame in this order: ``occluders`` (a point whose image
   lies in an occluder's image region during its time window is not detected), ``dropout`` (each point of each
-  frame is lost with this probability), ``noise_px`` (Gaussian noise on the detected columns, on top of
-  ``camera.noise_px``), ``latency_frames`` (the estimator gets the frame taken that many frames earlier);
+  frame but the first, which a run needs whole, is lost with this probability), ``noise_px`` (Gaussian noise on
+  the detected columns, on top of ``camera.noise_px``), ``latency_frames`` (the estimator gets the frame taken
+  that many frames earlier);
 - platform faults (:class:`FaultyWorld`): ``wheel_scale`` (the wheels' true radius over the one the controller
-  uses: the executed (v1, v2) are the commanded ones times this; a slip when < 1), ``pan_backlash`` (a dead band
-  [rad] between the pan motor, whose angle is what the robot measures as xi, and the camera, which follows the
-  motor only once the play is taken up).
+  uses: the executed (v1, v2) are the commanded ones times this; a slip when < 1; the MuJoCo backend builds its
+  model with the larger or smaller wheels instead, so there it acts from the calibration on and its odometry is
+  off by as much), ``pan_backlash`` (a dead band [rad] between the pan motor, whose angle is what the robot
+  measures as xi, and the camera, which follows the motor only once the play is taken up).
 
 The random faults draw from their own generator, seeded from the scenario's ``seed`` (``[seed, 10]``), so adding a
 fault leaves the calibration and ``camera.noise_px`` draws unchanged, and a run is reproducible.
@@ -154,7 +156,7 @@ class FaultyCamera:
         for j in range(3):
             if valid[j] and any(o.hides(t, float(px[j, 0]), float(px[j, 1])) for o in f.occluders):
                 valid[j] = False
-        drop = self.fault_rng.random(3) < f.dropout
+        drop = (self.fault_rng.random(3) < f.dropout) & (self.frame_index > 1)  # a run starts with the target seen
         noise = self.fault_rng.normal(0.0, 1.0, 3) * f.noise_px
         valid &= ~drop
         px[:, 0] += noise
@@ -175,8 +177,10 @@ class FaultyWorld:
     are the inner world's.
     """
 
-    def __init__(self, inner: World, faults: Faults) -> None:
+    def __init__(self, inner: World, faults: Faults, wheel_scale: float | None = None) -> None:
         self.inner, self.faults = inner, faults
+        #: the scale this wrapper puts on (v1, v2): ``faults.wheel_scale``, or 1 where the world models it itself
+        self.wheel_scale = faults.wheel_scale if wheel_scale is None else float(wheel_scale)
         self._xi_motor = float(inner.xi())
         self._cmd = (0.0, 0.0, 0.0)
 
@@ -201,7 +205,7 @@ class FaultyWorld:
         """Executed (v1, v2) = wheel_scale x commanded; the motor turns by v_xi dt and drags the camera through
         the backlash; then the inner world advances dt [s]."""
         v1, v2, v_xi = self._cmd
-        k, half = self.faults.wheel_scale, 0.5 * self.faults.pan_backlash
+        k, half = self.wheel_scale, 0.5 * self.faults.pan_backlash
         motor = self._xi_motor + v_xi * dt
         xi_cam = float(self.inner.xi())
         goal = min(max(xi_cam, motor - half), motor + half)
@@ -277,8 +281,9 @@ def lost_policy(scn: Scenario, intr: Intrinsics) -> LostPolicy:
 def wrap(scn: Scenario, world: World, camera: interfaces.Camera, intr: Intrinsics) -> tuple[World, interfaces.Camera]:
     """``world`` and ``camera`` with the scenario's faults (unchanged where it has none of their kind)."""
     f = scn.faults
-    if f.world_faults:
-        world = FaultyWorld(world, f)
+    in_model = getattr(world, "wheel_scale", 1.0) == f.wheel_scale != 1.0  # the MuJoCo world's own wheels
+    if f.pan_backlash > 0 or (f.wheel_scale != 1.0 and not in_model):
+        world = FaultyWorld(world, f, wheel_scale=1.0 if in_model else None)
     if f.camera_faults:
         camera = FaultyCamera(camera, f, fault_rng(scn.seed), scn.camera.rate_hz, intr, scn.camera.units)
     return world, camera

@@ -21,6 +21,7 @@ Importing this module has no side effects: mujoco is imported on first use by :f
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -659,6 +660,8 @@ class MujocoWorld:
         self.physics = PhysicsParams.coerce(physics)
         self.settle_s = SETTLE_S if self.physics.settle_s is None else self.physics.settle_s
         self.render_enabled = bool(render)
+        #: the model's wheel radius over the one ``params`` (the controller, the odometry) holds: faults.wheel_scale
+        self.wheel_scale = 1.0
         self.shadows = bool(shadows)
         mj = load_mujoco()
         self.spec = build_spec(geom, intr, self.physics, msaa_samples, marker_radius)
@@ -960,17 +963,30 @@ class MujocoWorld:
 
 
 def make_world(ctx: BuildContext) -> MujocoWorld:
-    """``backend: mujoco``: the MJCF robot and scene, edited to the scenario (geometry, camera, ``physics:``)."""
+    """``backend: mujoco``: the MJCF robot and scene, edited to the scenario (geometry, camera, ``physics:``).
+
+    ``faults.wheel_scale`` != 1 (tfservo/faults.py): the model's wheels get that times the radius the controller
+    and the odometry use (``params.wheel_radius``), so the wheel speeds commanded for (v1, v2) drive the robot
+    ``wheel_scale`` times as fast and the odometry is off by as much, from the calibration on.
+    """
     scn = ctx.scenario
     c = scn.camera
     if ctx.motion is None:
         raise ValueError("the world needs the target motion: build it first")
     g0 = np.asarray(scn.robot.initial_error, dtype=float)
-    return MujocoWorld(
+    physics, scale = scn.physics, scn.faults.wheel_scale
+    r_controller = None
+    if scale != 1.0:
+        r_controller = physics.wheel_radius
+        if r_controller is None:
+            spec = load_mujoco().MjSpec.from_file(str(model_dir() / SCENE_FILE))
+            r_controller = _numeric(spec, NUMERIC_WHEEL_RADIUS)
+        physics = dataclasses.replace(physics, wheel_radius=r_controller * scale)
+    world = MujocoWorld(
         ctx.geometry,
         ctx.intrinsics,
         ctx.motion,
-        ctx.scenario.physics,
+        physics,
         render=(c.sensor or "rendered") == "rendered",
         msaa_samples=c.msaa_samples,
         shadows=c.shadows,
@@ -978,3 +994,7 @@ def make_world(ctx: BuildContext) -> MujocoWorld:
         marker_radius=scn.target.marker_radius,
         views={"the robot's initial pose": g0},
     )
+    if r_controller is not None:
+        world.params = dataclasses.replace(world.params, wheel_radius=r_controller)
+        world.wheel_scale = scale
+    return world
