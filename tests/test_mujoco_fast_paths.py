@@ -327,8 +327,10 @@ def test_a_marker_too_small_is_refused_before_the_run(tmp_path):
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert p.returncode == 2 and "320x240" in p.stderr and "Traceback" not in p.stderr, p.stderr
-    # the projection sensor renders nothing: no refusal
-    assert tfservo.build(_fig4_ci("camera.sensor=projection", "target.marker_radius=0.002"), log=lambda s: None)
+    # the projection sensor renders nothing, so no refusal; but it sees what the detector would (the smallest
+    # marker image, tfservo.kernels.marker_detected): 2 mm markers are lost, and its calibration finds no target
+    with pytest.raises(BuildError, match="not fully visible"):
+        tfservo.build(_fig4_ci("camera.sensor=projection", "target.marker_radius=0.002"), log=lambda s: None)
 
 
 def test_marker_radius_fields():
