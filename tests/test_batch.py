@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS, assert_close, run
 
-from tfservo import batch, scenario
+from tfservo import batch, kernels, scenario, sensor
 
 KINEMATIC = sorted(p.stem for p in SCENARIOS.glob("*.yaml") if scenario.load(p).backend == "kinematic")
 SKIP_KEYS = {"wall_s", "real_time_factor", "events"}
@@ -27,22 +27,16 @@ def _numbers(m, prefix=""):
         yield prefix, m
 
 
-@pytest.mark.parametrize("name", KINEMATIC)
-def test_batch_equals_single_runs(name):
-    """Each member of a batch equals the single run from its initial error: trajectory and metrics to 1e-12."""
-    overrides = ["duration=30", "recording.figure=false"]
-    scn = scenario.load(SCENARIOS / f"{name}.yaml", overrides=overrides)
-    g0 = np.array([scn.robot.initial_error, [-0.8, -0.4, -0.2], [-1.2, 0.3, 0.5]])
-    res = batch.run_batch(scn, g0)
+def _assert_members_equal_single_runs(res, load, g0, tol, what):
+    """Each member k of ``res`` equals the single run of ``load(g0[k])``: errors, trajectory, every metric."""
+    singles = []
     for k, g in enumerate(g0):
-        single = run(
-            scenario.load(SCENARIOS / f"{name}.yaml", overrides=[*overrides, f"robot.initial_error={g.tolist()}"])
-        )
-        assert res.errors[k] == single.error
+        single = run(load(g))
+        singles.append(single)
+        assert res.errors[k] == single.error, what
         b, s = res.trajectory(k), single.trajectory
-        assert len(b) == len(s)
-        tol = TOL.get(name, 1e-12)
-        assert_close(b.array(), s.array(), tol, f"{name} member {k}")
+        assert len(b) == len(s), what
+        assert_close(b.array(), s.array(), tol, f"{what} member {k}")
         mb, ms = dict(_numbers(res.metrics[k])), dict(_numbers(single.metrics))
         assert mb.keys() == ms.keys()
         for key, v in ms.items():
@@ -52,6 +46,70 @@ def test_batch_equals_single_runs(name):
                 assert abs(mb[key] - v) <= tol * max(1.0, abs(v)), (key, mb[key], v)
             else:
                 assert mb[key] == v, key
+    return singles
+
+
+@pytest.mark.parametrize("name", KINEMATIC)
+def test_batch_equals_single_runs(name):
+    """Each member of a batch equals the single run from its initial error: trajectory and metrics to 1e-12."""
+    overrides = ["duration=30", "recording.figure=false"]
+    scn = scenario.load(SCENARIOS / f"{name}.yaml", overrides=overrides)
+    g0 = np.array([scn.robot.initial_error, [-0.8, -0.4, -0.2], [-1.2, 0.3, 0.5]])
+    res = batch.run_batch(scn, g0)
+
+    def load(g):
+        return scenario.load(SCENARIOS / f"{name}.yaml", overrides=[*overrides, f"robot.initial_error={g.tolist()}"])
+
+    _assert_members_equal_single_runs(res, load, g0, TOL.get(name, 1e-12), name)
+
+
+#: model_based (eq. 14) batched: a moving target; pixels, noise and a model that is not the world's (the estimator's
+#: own a and field of view; k_s = -3 / f_x in pixels); 3 Gauss-Newton iterations with noise, where some steps
+#: fail and hold the last estimate (15 and 3 of 901 for the first two starts, every step for the third).
+#: Each case: (scenario, overrides, initial errors); the last start faces away and fails in the first frame.
+FACING_AWAY = [-1.0, 0.6, 1.6]
+MODEL_BASED = {
+    "fig5": ("fig5_pan_moving_target", [], [[-1.0, 0.6, 0.3], [-0.8, -0.4, -0.2], FACING_AWAY]),
+    "pixels_noise_wrong_model": (
+        "fig4_pan_fixed_target",
+        [
+            "camera.units=pixels",
+            "camera.pan.ks=-0.009375",
+            "camera.noise_px=0.3",
+            "estimator.model.a=0.27",
+            "estimator.model.fovx_deg=88",
+        ],
+        [[-1.0, 0.6, 0.3], [-1.2, 0.3, 0.5], FACING_AWAY],
+    ),  # fmt: skip
+    "max_iter_3": (
+        "fig4_pan_fixed_target",
+        ["estimator.max_iter=3", "camera.noise_px=0.3"],
+        [[-0.2, -0.1, -0.05], [-0.15, 0.1, 0.0], [-0.2, 0.0, 0.0], FACING_AWAY],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", MODEL_BASED)
+def test_model_based_batch_equals_single_runs(case):
+    """The batched Gauss-Newton (tfservo.kernels.model_based on arrays) follows each member's single run to 1e-12:
+    the same warm starts, iterations, stopping rule and failures (held estimates, estimator_failures)."""
+    name, extra, starts = MODEL_BASED[case]
+    overrides = ["duration=30", "recording.figure=false", "estimator.kind=model_based", *extra]
+    scn = scenario.load(SCENARIOS / f"{name}.yaml", overrides=overrides)
+    g0 = np.array(starts)
+    res = batch.run_batch(scn, g0)
+    assert res.errors[-1] is not None and all(e is None for e in res.errors[:-1])
+
+    def load(g):
+        return scenario.load(SCENARIOS / f"{name}.yaml", overrides=[*overrides, f"robot.initial_error={g.tolist()}"])
+
+    singles = _assert_members_equal_single_runs(res, load, g0, 1e-12, case)
+    failures = [s.metrics["estimator_failures"] for s in singles[:-1]]
+    if case == "max_iter_3":  # the failure path, member by member: now and then, and always
+        assert 0 < failures[0] < 901 and 0 < failures[1] < 901 and failures[0] != failures[1], failures
+        assert failures[2] == 901, failures
+    else:
+        assert not any(failures), failures
 
 
 def test_batch_with_noise_lowpass_and_seeds():
@@ -98,3 +156,53 @@ def test_unsupported_parts_are_named():
             scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=["estimator.kind=model_based"]),
             [[0, 0, 0]],
         )
+
+
+GEOMS = [sensor.Geometry(), sensor.Geometry(0.3, 0.2, (-2.0, 0.4, 0.3), 0.45, 0.07)]  # lateral mount, turned g_tr
+
+
+@pytest.mark.parametrize("geom", GEOMS)
+def test_kernel_signal_and_jacobian_match_the_sensor_reference(geom, rng):
+    """kernels.phi_s_jacobian (eq. 14's phi_s and d phi_s / d g, SCALAR and VECTOR) equals sensor.phi_s and the
+    analytic sensor.jacobians (themselves checked against finite differences in test_sensor.py)."""
+    model = kernels.SensorModel.of(geom)
+    g = rng.uniform([-1.0, -0.6, -0.4], [0.6, 0.6, 0.4], (20, 3))
+    xi = rng.uniform(-0.3, 0.3, 20)
+    s_v, J_v = kernels.phi_s_jacobian(kernels.VECTOR, model, tuple(g.T), xi)
+    J_ref, _ = sensor.jacobians(g, xi, geom)
+    assert_close(np.array(s_v).T, sensor.phi_s(g, xi, geom), 1e-12)
+    assert_close(np.array(J_v).T.reshape(-1, 3, 3), J_ref, 1e-12)
+    s_s, J_s = kernels.phi_s_jacobian(kernels.SCALAR, model, tuple(g[0].tolist()), float(xi[0]))
+    assert_close(s_s, np.array(s_v)[:, 0], 1e-15)
+    assert_close(J_s, np.array(J_v)[:, 0], 1e-15)
+
+
+def test_solve3_and_its_singular_flag(rng):
+    A = rng.normal(size=(50, 3, 3))
+    b = rng.normal(size=(50, 3))
+    x, det = kernels.solve3(kernels.VECTOR, tuple(A.reshape(50, 9).T), tuple(b.T))
+    assert_close(np.array(x).T, np.linalg.solve(A, b[..., None])[..., 0], 1e-9)
+    assert_close(det, np.linalg.det(A), 1e-12)
+    _, det0 = kernels.solve3(kernels.SCALAR, (1.0, 2.0, 3.0, 2.0, 4.0, 6.0, 0.0, 1.0, 1.0), (1.0, 1.0, 1.0))
+    assert det0 == 0.0
+
+
+def test_gauss_newton_step_limit_and_failures():
+    """The step limit (0.5 m/rad), the convergence to the pose, and failures on a signal no pose gives, the same
+    for SCALAR and for each member of VECTOR."""
+    model = kernels.SensorModel.of(GEOMS[0])
+    g_true = np.array([[-1.0, 0.6, 0.3], [0.1, -0.1, 0.05], [0.0, 0.0, 0.0]])
+    xi = np.array([0.1, -0.1, 0.0])
+    s = sensor.phi_s(g_true, xi, GEOMS[0])
+    s[2] = 0.0  # no pose puts L, M and R (not collinear) on the optical axis
+    g1, ok1 = kernels.model_based(kernels.VECTOR, model, tuple(s.T), xi, (np.zeros(3),) * 3, 1, 1e-10)
+    assert kernels.norm(kernels.SCALAR, [g1[0][0], g1[1][0], g1[2][0]]) == pytest.approx(0.5, abs=1e-12)
+    assert not ok1.any()
+    g, ok = kernels.model_based(kernels.VECTOR, model, tuple(s.T), xi, (np.zeros(3),) * 3, 30, 1e-10)
+    assert ok.tolist() == [True, True, False]
+    assert_close(np.array(g).T[:2], g_true[:2], 1e-12)
+    for k in range(3):
+        gk, okk = kernels.model_based(kernels.SCALAR, model, tuple(s[k].tolist()), float(xi[k]), (0.0,) * 3, 30, 1e-10)
+        assert okk == ok[k]
+        if okk:
+            assert_close(gk, np.array(g)[:, k], 1e-15)

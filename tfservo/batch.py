@@ -7,7 +7,10 @@ scenario except their initial error g(0) (and, optionally, their seeds): the ref
 so g_or(t) is integrated once. A member whose run fails stops there, as a single run would (its trajectory ends).
 
 Supported: ``backend: kinematic`` (projection camera, pixel noise), estimators ``model_free`` (each distinct seed
-calibrated once, by the single-run code) and ``true``, the ``tf`` controller with its saturation, ``fixed`` and
+calibrated once, by the single-run code), ``model_based`` (the single estimator's damped Gauss-Newton,
+:func:`tfservo.kernels.model_based`, member by member: warm start from the member's last estimate, the same
+iterations and stopping rule, a failed solve holds the last estimate and counts in ``estimator_failures``) and
+``true``, the ``tf`` controller with its saturation, ``fixed`` and
 ``track`` pan, feed-forward, any motion. ``tests/test_batch.py`` holds batch and single runs equal to 1e-12.
 """
 
@@ -21,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from . import kernels, metrics, theory
+from . import kernels, metrics, sensor, theory
 from .build import build
 from .calibration import Calibration
 from .control import PanTracker, TFController
-from .estimators import ModelFreeEstimator, TrueEstimator
+from .estimators import ModelBasedEstimator, ModelFreeEstimator, TrueEstimator
 from .scenario import Scenario
 from .trajectory import COLUMNS, INDEX, Trajectory
 
@@ -79,8 +82,10 @@ def check_supported(scn: Scenario) -> None:
     """Raise :class:`BatchUnsupported` naming the first part the batched path does not implement."""
     if scn.backend != "kinematic":
         raise BatchUnsupported(f"backend: the batched path is kinematic only (got {scn.backend})")
-    if scn.estimator.kind not in ("model_free", "true"):
-        raise BatchUnsupported(f"estimator.kind: the batched path has model_free and true (got {scn.estimator.kind})")
+    if scn.estimator.kind not in ("model_free", "model_based", "true"):
+        raise BatchUnsupported(
+            f"estimator.kind: the batched path has model_free, model_based and true (got {scn.estimator.kind})"
+        )
     if scn.controller.kind != "tf":
         raise BatchUnsupported(f"controller.kind: the batched path has tf (got {scn.controller.kind})")
 
@@ -112,23 +117,29 @@ def run_batch(
         sim = build(scn.model_copy(update={"seed": int(seed)}), log=log)
         pan = sim.pan
         assert isinstance(pan, PanTracker) and isinstance(sim.controller, TFController)
-        assert isinstance(sim.estimator, ModelFreeEstimator | TrueEstimator)
+        assert isinstance(sim.estimator, ModelFreeEstimator | ModelBasedEstimator | TrueEstimator)
         rng = sim.camera.rng if hasattr(sim.camera, "rng") else np.random.default_rng(int(seed))
         groups[int(seed)] = _Member(sim.calibration, pan.k_s, pan.s_m_star, rng, dict(sim.theory), sim.prior)
-        ctrl, geom, motion = sim.controller, sim.geometry, sim.motion
+        ctrl, geom, motion, est = sim.controller, sim.geometry, sim.motion, sim.estimator
         intr = sim.camera.intr
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # failed members may go non-finite
-        rows, n_rows, errors, lost, saturated = _loop(scn, g0, seeds_a, groups, ctrl, geom, intr, motion)
+        rows, n_rows, errors, lost, saturated, est_failures = _loop(
+            scn, g0, seeds_a, groups, ctrl, geom, intr, motion, est
+        )
     wall = time.perf_counter() - t0
     res = BatchResult(scn, g0, seeds_a, rows, n_rows, errors, wall_s=wall)
     if with_metrics:
         for k in range(n):
             grp = groups[int(seeds_a[k])]
             e_px = 3.0 * scn.camera.noise_px
-            noise = None
-            if grp.calibration is None or e_px == 0.0:
+            # as tfservo.observers.MetricsObserver: the estimator's own Jacobian, the signal error in its units
+            if e_px == 0.0 or scn.estimator.kind == "true":
                 noise = 0.0
+            elif isinstance(est, ModelBasedEstimator):  # the model's Jacobian at the reference, metric units
+                J_model = sensor.jacobians(np.zeros(3), scn.camera.pan.xi_star, est.model)[0]
+                noise = metrics.est_noise(J_model, e_px / est.intr.fx)
             else:
+                assert grp.calibration is not None
                 e_s = e_px if scn.camera.units == "pixels" else e_px / intr.fx
                 noise = metrics.est_noise(grp.calibration.J_s_g, e_s)
             # the a-priori parts that depend on g(0) (condition (19), the transient) are the member's own
@@ -146,7 +157,7 @@ def run_batch(
                     detection_errors_px=[],
                     detections_lost=int(lost[k]),
                     saturated_steps=int(saturated[k]),
-                    estimator_failures=0,
+                    estimator_failures=int(est_failures[k]),
                     simulator_warnings={},
                     calibration=grp.calibration,
                     events=[],
@@ -171,7 +182,8 @@ def _loop(
     geom: Any,
     intr: Any,
     motion: Any,
-) -> tuple[np.ndarray, np.ndarray, list[str | None], np.ndarray, np.ndarray]:
+    est: Any,
+) -> tuple[np.ndarray, np.ndarray, list[str | None], np.ndarray, np.ndarray, np.ndarray]:
     n = len(g0)
     rate = scn.controller.rate_hz
     dt = 1.0 / rate
@@ -184,8 +196,15 @@ def _loop(
     eps, eta, K = ctrl.tf.epsilon, ctrl.tf.eta, tuple(float(k) for k in np.asarray(ctrl.K).ravel())
     sat = ctrl.saturation
     oracle = scn.estimator.kind == "true"
+    model_based = isinstance(est, ModelBasedEstimator)
+    est_failures = np.zeros(n, dtype=np.int64)
     seed_list = list(groups)
-    if not oracle:
+    if model_based:  # eq. (14): the estimator's own geometry and intrinsics (shared by every seed)
+        mb_model = kernels.SensorModel.of(est.model)
+        mb_pixels = est.units == "pixels"
+        mb_fx, mb_cx = float(est.intr.fx), float(est.intr.cx)
+        g_prev = (np.zeros(n), np.zeros(n), np.zeros(n))  # each member's warm start: its last estimate
+    elif not oracle:
         cals = [groups[s].calibration for s in seed_list]
         assert all(c is not None for c in cals)
         J_inv_rows = [np.linalg.inv(c.J_s_g).ravel() for c in cals if c is not None]
@@ -271,6 +290,16 @@ def _loop(
         s = (s_held[0], s_held[1], s_held[2])
         if oracle:
             g_hat = g
+        elif model_based:
+            s_metric = tuple((mb_cx - s_j) / mb_fx for s_j in s) if mb_pixels else s
+            g_new, ok = kernels.model_based(V, mb_model, s_metric, xi, g_prev, est.max_iter, est.tol)
+            est_failures += alive & ~ok  # the single run holds its last estimate then
+            g_hat = (
+                np.where(ok, g_new[0], g_prev[0]),
+                np.where(ok, g_new[1], g_prev[1]),
+                np.where(ok, g_new[2], g_prev[2]),
+            )
+            g_prev = g_hat
         else:
             g_hat = kernels.model_free(V, J_inv, s_star, J_xi, xi_star_est, s, xi)
         c_r = None
@@ -303,4 +332,4 @@ def _loop(
             g_om = kernels.compose(V, g_om, kernels.exp(V, dt * v1, 0.0 * v1, dt * v2))
             xi = xi + v_xi * dt
             g_or = motion.integrate(g_or, t, dt)
-    return rows, n_rows, errors, lost, saturated
+    return rows, n_rows, errors, lost, saturated, est_failures

@@ -74,27 +74,21 @@ class ModelBasedEstimator:
     tol: float = 1e-10  #: convergence when a step is shorter than this (m and rad)
     g_prev: np.ndarray = field(default_factory=lambda: np.zeros(3))  #: the last estimate, the next warm start
 
+    def __post_init__(self) -> None:
+        self._model = kernels.SensorModel.of(self.model)
+
     def invert(self, s_metric: np.ndarray, xi: float, g0: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Solve phi_s(g, xi) = s_metric (Y/X) for g = g_rm (m, m, rad) from g0, xi [rad]; (g, converged)."""
-        g = np.array(g0, dtype=float)
-        for _ in range(self.max_iter):
-            r = sensor.phi_s(g, xi, self.model) - s_metric
-            if not np.all(np.isfinite(r)):
-                return g, False
-            J, _ = sensor.jacobians(g, xi, self.model)
-            try:
-                step = np.linalg.solve(J, r)
-            except np.linalg.LinAlgError:
-                return g, False
-            # Damping: limit a step to 0.5 (m, rad) so a far start cannot jump past the camera.
-            n = np.linalg.norm(step)
-            if n > 0.5:
-                step *= 0.5 / n
-            g = g - step
-            if n < self.tol:
-                return g, True
-        r = sensor.phi_s(g, xi, self.model) - s_metric
-        return g, bool(np.all(np.isfinite(r)) and np.max(np.abs(r)) < 1e-9)
+        """Solve phi_s(g, xi) = s_metric (Y/X) for g = g_rm (m, m, rad) from g0, xi [rad]; (g, converged).
+
+        :func:`tfservo.kernels.model_based` (the batched path runs the same lines on arrays): steps limited to
+        0.5 (m, rad) so a far start cannot jump past the camera, converged when a step is shorter than ``tol``.
+        """
+        s0, s1, s2 = np.asarray(s_metric, dtype=float).tolist()
+        x, y, t = np.asarray(g0, dtype=float).tolist()
+        g, ok = kernels.model_based(
+            kernels.SCALAR, self._model, (s0, s1, s2), float(xi), (x, y, t), self.max_iter, self.tol
+        )
+        return np.array(g), bool(ok)
 
     def estimate(self, s: np.ndarray, xi: float) -> np.ndarray:
         """Eq. (14) by inversion: g_hat (m, m, rad) from s in ``units`` and xi [rad]; :class:`EstimationError` when it

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -48,6 +49,16 @@ class Ops:
         """Elementwise min."""
         raise NotImplementedError
 
+    @staticmethod
+    def isfinite(a: Num) -> Any:
+        """Elementwise: neither NaN nor infinite."""
+        raise NotImplementedError
+
+    @staticmethod
+    def any(a: Any) -> bool:
+        """Whether any element is true (a bool for :data:`SCALAR`)."""
+        raise NotImplementedError
+
 
 class _Scalar(Ops):
     sin, cos, atan, sqrt = math.sin, math.cos, math.atan, math.sqrt
@@ -63,6 +74,14 @@ class _Scalar(Ops):
     @staticmethod
     def minimum(a: Num, b: Num) -> Num:
         return a if a < b else b
+
+    @staticmethod
+    def isfinite(a: Num) -> Any:
+        return math.isfinite(a)
+
+    @staticmethod
+    def any(a: Any) -> bool:
+        return bool(a)
 
 
 class _Vector(Ops):
@@ -80,6 +99,14 @@ class _Vector(Ops):
     @staticmethod
     def minimum(a: Num, b: Num) -> Num:
         return np.minimum(a, b)
+
+    @staticmethod
+    def isfinite(a: Num) -> Any:
+        return np.isfinite(a)
+
+    @staticmethod
+    def any(a: Any) -> bool:
+        return bool(np.any(a))
 
 
 #: Python floats.
@@ -227,3 +254,110 @@ def model_free(
         J_inv[3] * e0 + J_inv[4] * e1 + J_inv[5] * e2,
         J_inv[6] * e0 + J_inv[7] * e1 + J_inv[8] * e2,
     )
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """What phi_s depends on, as floats: the target points in F_t [m], g_tr (m, m, rad), the mount (d, lateral) [m]
+    (a :class:`tfservo.sensor.Geometry` flattened for the kernels; see :meth:`of`)."""
+
+    points: tuple[tuple[float, float], ...]  #: L, M, R in F_t [m]
+    g_tr: tuple[float, float, float]  #: the reference F_r in the target frame F_t (m, m, rad)
+    d: float  #: the camera ahead of F_m's origin along i_m [m]
+    lateral: float  #: the camera to the left of F_m's origin [m]
+
+    @classmethod
+    def of(cls, geom: Any) -> SensorModel:
+        """From a :class:`tfservo.sensor.Geometry`."""
+        points = tuple((float(x), float(y)) for x, y in np.asarray(geom.points_t, dtype=float))
+        g_tr = (float(geom.g_tr[0]), float(geom.g_tr[1]), float(geom.g_tr[2]))
+        return cls(points, g_tr, float(geom.d), float(geom.lateral))
+
+
+def phi_s_jacobian(o: Ops, model: SensorModel, g: GLike, xi: Num) -> tuple[list[Num], list[Num]]:
+    """s = phi_s(g, xi) (metric, Y/X per point; section IV-A) and d phi_s / d g row-major 3x3, analytic.
+
+    A point at p_s = R(-phi) (P - p_h - R(th_h) m) in F_s (h = g_tr g, phi = th_h + xi, m = (d, lateral)):
+    dp_s/dp_g = -R(-(th_g + xi)), dp_s/dth_g = -J p_s - J R(-xi) m (J the rotation by +pi/2), and
+    ds = (dY - s dX) / X. The numpy reference is :func:`tfservo.sensor.jacobians`.
+    """
+    pts = points_in_camera(o, g_ts(o, model.g_tr, g, model.d, model.lateral, xi), model.points)
+    c, sn = o.cos(g[2] + xi), o.sin(g[2] + xi)
+    cx, sx = o.cos(xi), o.sin(xi)
+    mx = cx * model.d + sx * model.lateral  # R(-xi) m
+    my = -sx * model.d + cx * model.lateral
+    s: list[Num] = []
+    J: list[Num] = []
+    for X, Y in pts:
+        s_i = Y / X
+        s.append(s_i)
+        J.extend(((sn + s_i * c) / X, (s_i * sn - c) / X, (-X - mx - s_i * (Y + my)) / X))
+    return s, J
+
+
+def solve3(o: Ops, A: Sequence[Num], b: Sequence[Num]) -> tuple[G, Num]:
+    """(A^-1 b, det A) for a row-major 3x3 ``A`` by the adjugate; where det A = 0 the solution is A^-1 b with
+    det replaced by 1 (meaningless: the caller tests det)."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = A
+    c0, c1, c2 = a4 * a8 - a5 * a7, a5 * a6 - a3 * a8, a3 * a7 - a4 * a6  # cofactors of the first row
+    det = a0 * c0 + a1 * c1 + a2 * c2
+    inv = 1.0 / o.where(det == 0.0, 1.0, det)
+    x0 = (c0 * b[0] + (a2 * a7 - a1 * a8) * b[1] + (a1 * a5 - a2 * a4) * b[2]) * inv
+    x1 = (c1 * b[0] + (a0 * a8 - a2 * a6) * b[1] + (a2 * a3 - a0 * a5) * b[2]) * inv
+    x2 = (c2 * b[0] + (a1 * a6 - a0 * a7) * b[1] + (a0 * a4 - a1 * a3) * b[2]) * inv
+    return (x0, x1, x2), det
+
+
+#: The largest Gauss-Newton step of :func:`model_based` (m and rad): a far start cannot jump past the camera.
+GN_MAX_STEP = 0.5
+#: After the last iteration, a solve is accepted when every |phi_s(g, xi) - s| is below this.
+GN_RESIDUAL_OK = 1e-9
+
+
+def model_based(o: Ops, model: SensorModel, s: GLike, xi: Num, g0: GLike, max_iter: int, tol: float) -> tuple[G, Any]:
+    """Eq. (14) by damped Gauss-Newton: solve phi_s(g, xi) = s (metric) for g = g_rm from the warm start ``g0``;
+    returns (g, converged).
+
+    Each iteration: r = phi_s(g) - s; a non-finite r fails; step = (d phi_s / d g)^-1 r (a singular Jacobian
+    fails); a step longer than :data:`GN_MAX_STEP` is scaled to it; g -= step; converged when the unscaled step is
+    shorter than ``tol``. After ``max_iter`` iterations, converged when |r| < :data:`GN_RESIDUAL_OK`. With
+    :data:`VECTOR` every member follows this rule on its own (a member that stops keeps its g); with
+    :data:`SCALAR` an arithmetic error (a division by X = 0) is a failure, as the non-finite value it makes in
+    :data:`VECTOR` is.
+    """
+    try:
+        return _gauss_newton(o, model, s, xi, g0, max_iter, tol)
+    except (ZeroDivisionError, OverflowError, ValueError):  # SCALAR only: numpy gives inf / nan instead
+        return (g0[0], g0[1], g0[2]), False
+
+
+def _gauss_newton(o: Ops, model: SensorModel, s: GLike, xi: Num, g0: GLike, max_iter: int, tol: float) -> tuple[G, Any]:
+    g: G = (g0[0], g0[1], g0[2])
+    active: Any = o.isfinite(g[0]) | True  # shaped like the members
+    ok: Any = active & False
+    for _ in range(max_iter):
+        if not o.any(active):
+            return g, ok
+        phi, J = phi_s_jacobian(o, model, g, xi)
+        r = (phi[0] - s[0], phi[1] - s[1], phi[2] - s[2])
+        finite = o.isfinite(r[0]) & o.isfinite(r[1]) & o.isfinite(r[2])
+        step, det = solve3(o, J, r)
+        moving = active & finite & (det != 0.0)
+        n = o.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+        k = o.where(n > GN_MAX_STEP, GN_MAX_STEP / o.where(moving & (n > GN_MAX_STEP), n, 1.0), 1.0)
+        g = (
+            o.where(moving, g[0] - k * step[0], g[0]),
+            o.where(moving, g[1] - k * step[1], g[1]),
+            o.where(moving, g[2] - k * step[2], g[2]),
+        )
+        conv = moving & (n < tol)
+        ok = ok | conv
+        active = moving & (n >= tol)  # a NaN step is neither: that member has failed
+    if o.any(active):  # the iterations ran out: accept a root found to the residual test
+        phi, _ = phi_s_jacobian(o, model, g, xi)
+        res_ok = active
+        for j in range(3):
+            r_j = phi[j] - s[j]
+            res_ok = res_ok & o.isfinite(r_j) & (abs(r_j) < GN_RESIDUAL_OK)
+        ok = ok | res_ok
+    return g, ok
