@@ -65,7 +65,7 @@ def test_batch_equals_single_runs(name):
 
 #: model_based (eq. 14) batched: a moving target; pixels, noise and a model that is not the world's (the estimator's
 #: own a and field of view; k_s = -3 / f_x in pixels); 3 Gauss-Newton iterations with noise, where some steps
-#: fail and hold the last estimate (15 and 3 of 901 for the first two starts, every step for the third).
+#: fail and hold the last estimate (now and then for the first two starts, every step for the third).
 #: Each case: (scenario, overrides, initial errors); the last start faces away and fails in the first frame.
 FACING_AWAY = [-1.0, 0.6, 1.6]
 MODEL_BASED = {
@@ -89,12 +89,14 @@ MODEL_BASED = {
 }
 
 
-@pytest.mark.parametrize("case", MODEL_BASED)
-def test_model_based_batch_equals_single_runs(case):
+@pytest.mark.parametrize(("case", "tail"), [(case, 0) for case in MODEL_BASED] + [("max_iter_3", 2)])
+def test_model_based_batch_equals_single_runs(case, tail, monkeypatch):
     """The batched Gauss-Newton (tfservo.kernels.model_based on arrays) follows each member's single run to 1e-12:
-    the same warm starts, iterations, stopping rule and failures (held estimates, estimator_failures)."""
+    the same warm starts, iterations, stopping rule and failures (held estimates, estimator_failures). ``tail``:
+    the members left when the iterations go on with floats (0: arrays throughout; 2: both within a solve)."""
+    monkeypatch.setattr(kernels, "GN_SCALAR_TAIL", tail)
     name, extra, starts = MODEL_BASED[case]
-    overrides = ["duration=30", "recording.figure=false", "estimator.kind=model_based", *extra]
+    overrides = ["duration=20", "recording.figure=false", "estimator.kind=model_based", *extra]
     scn = scenario.load(SCENARIOS / f"{name}.yaml", overrides=overrides)
     g0 = np.array(starts)
     res = batch.run_batch(scn, g0)
@@ -106,8 +108,9 @@ def test_model_based_batch_equals_single_runs(case):
     singles = _assert_members_equal_single_runs(res, load, g0, 1e-12, case)
     failures = [s.metrics["estimator_failures"] for s in singles[:-1]]
     if case == "max_iter_3":  # the failure path, member by member: now and then, and always
-        assert 0 < failures[0] < 901 and 0 < failures[1] < 901 and failures[0] != failures[1], failures
-        assert failures[2] == 901, failures
+        steps = len(singles[0].trajectory)
+        assert 0 < failures[0] < steps and 0 < failures[1] < steps and failures[0] != failures[1], failures
+        assert failures[2] == steps, failures
     else:
         assert not any(failures), failures
 

@@ -312,9 +312,14 @@ def solve3(o: Ops, A: Sequence[Num], b: Sequence[Num]) -> tuple[G, Num]:
 GN_MAX_STEP = 0.5
 #: After the last iteration, a solve is accepted when every |phi_s(g, xi) - s| is below this.
 GN_RESIDUAL_OK = 1e-9
+#: With :data:`VECTOR`, once at most this many members are still iterating they finish with :data:`SCALAR`
+#: (the same lines): an iteration on arrays costs ~180 us for any N <= 128, on floats ~12 us a member.
+GN_SCALAR_TAIL = 12
 
 
-def model_based(o: Ops, model: SensorModel, s: GLike, xi: Num, g0: GLike, max_iter: int, tol: float) -> tuple[G, Any]:
+def model_based(
+    o: Ops, model: SensorModel, s: GLike, xi: Num, g0: GLike, max_iter: int, tol: float, active: Any = True
+) -> tuple[G, Any]:
     """Eq. (14) by damped Gauss-Newton: solve phi_s(g, xi) = s (metric) for g = g_rm from the warm start ``g0``;
     returns (g, converged).
 
@@ -323,19 +328,23 @@ def model_based(o: Ops, model: SensorModel, s: GLike, xi: Num, g0: GLike, max_it
     shorter than ``tol``. After ``max_iter`` iterations, converged when |r| < :data:`GN_RESIDUAL_OK`. With
     :data:`VECTOR` every member follows this rule on its own (a member that stops keeps its g); with
     :data:`SCALAR` an arithmetic error (a division by X = 0) is a failure, as the non-finite value it makes in
-    :data:`VECTOR` is.
+    :data:`VECTOR` is. Members where ``active`` is false are not solved (they keep ``g0``, not converged).
     """
     try:
-        return _gauss_newton(o, model, s, xi, g0, max_iter, tol)
+        return _gauss_newton(o, model, s, xi, g0, max_iter, tol, active)
     except (ZeroDivisionError, OverflowError, ValueError):  # SCALAR only: numpy gives inf / nan instead
         return (g0[0], g0[1], g0[2]), False
 
 
-def _gauss_newton(o: Ops, model: SensorModel, s: GLike, xi: Num, g0: GLike, max_iter: int, tol: float) -> tuple[G, Any]:
+def _gauss_newton(
+    o: Ops, model: SensorModel, s: GLike, xi: Num, g0: GLike, max_iter: int, tol: float, active: Any
+) -> tuple[G, Any]:
     g: G = (g0[0], g0[1], g0[2])
-    active: Any = o.isfinite(g[0]) | True  # shaped like the members
+    active = o.isfinite(g[0]) & active  # shaped like the members
     ok: Any = active & False
-    for _ in range(max_iter):
+    for it in range(max_iter):
+        if o is VECTOR and np.count_nonzero(active) <= GN_SCALAR_TAIL:  # the few members left: one by one
+            return _finish_scalar(model, s, xi, g, ok, np.flatnonzero(active), max_iter - it, tol)
         if not o.any(active):
             return g, ok
         phi, J = phi_s_jacobian(o, model, g, xi)
@@ -361,3 +370,25 @@ def _gauss_newton(o: Ops, model: SensorModel, s: GLike, xi: Num, g0: GLike, max_
             res_ok = res_ok & o.isfinite(r_j) & (abs(r_j) < GN_RESIDUAL_OK)
         ok = ok | res_ok
     return g, ok
+
+
+def _finish_scalar(
+    model: SensorModel, s: GLike, xi: Num, g: G, ok: Any, idx: np.ndarray, iters: int, tol: float
+) -> tuple[G, Any]:
+    """The Gauss-Newton of members ``idx`` continued with :data:`SCALAR` for the ``iters`` iterations they have left."""
+    g_out = tuple(np.array(c, dtype=float) for c in g)
+    ok = np.array(ok, dtype=bool)
+    xi_a = np.broadcast_to(np.asarray(xi, dtype=float), ok.shape)
+    for k in idx.tolist():
+        gk, ok_k = model_based(
+            SCALAR,
+            model,
+            (float(s[0][k]), float(s[1][k]), float(s[2][k])),
+            float(xi_a[k]),
+            (float(g_out[0][k]), float(g_out[1][k]), float(g_out[2][k])),
+            iters,
+            tol,
+        )
+        g_out[0][k], g_out[1][k], g_out[2][k] = gk
+        ok[k] = ok_k
+    return (g_out[0], g_out[1], g_out[2]), ok
