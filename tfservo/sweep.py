@@ -13,6 +13,7 @@ A sweep file (paths relative to it)::
     seed: 0                           # also seeds the random draws (one stream per axis key)
     metrics: [max_norm_g_after.value, final_norm_zhat, theory.eps_bar, segments[1].max_norm_g]
     plot: {curves: {max_norm_g_after.value: [eps_f, eps_bar]}}   # theory curves over a controller.epsilon axis
+    # also: bounds: {metric: [a-priori metrics]}, holds: {key, below, label}, region_mark: a boolean metric
     ci: {axes: [{key: camera.noise_px, values: [0, 0.3]}], repetitions: 1}  # merged in by --ci
 
 Axis values are typed against the scenario field as ``--set`` values are (``estimator.kind: [true]`` is the string
@@ -221,12 +222,31 @@ def _axis_tag(v: Any) -> str:
 Axis = Annotated[Annotated[GridAxis, Tag("grid")] | Annotated[RandomAxis, Tag("random")], Discriminator(_axis_tag)]
 
 
+class Holds(_Strict):
+    """``plot.holds``: the x range of a grid axis where a theory's condition holds, shaded on every panel over that
+    axis: where the median of metric ``key`` over the runs at each x value is below ``below`` (e.g. eq. (18)'s
+    ||I - d psi/dg (0)|| < 1)."""
+
+    key: str  #: a tabulated metric (known before the run, e.g. ``theory.prior.eq18_norm``)
+    below: float  #: the condition: median of ``key`` < ``below``
+    label: str  #: the legend text, e.g. ``eq. (18) holds``
+
+
 class PlotSpec(_Strict):
     """``plot:``: extras of ``summary.png``."""
 
     #: metric key -> theory curves (:data:`CURVES`) drawn on its panels over a ``controller.epsilon`` axis
     curves: dict[str, tuple[Literal["eps_f", "eps_bar"], ...]] = {}
+    #: metric key -> other tabulated metrics (a-priori bounds, e.g. ``theory.prop41_prior``) drawn on its panels:
+    #: their median per group and x, dashed, in the group's colour (missing where the theory gives none)
+    bounds: dict[str, tuple[str, ...]] = {}
+    holds: Holds | None = None  #: shade where a theory's condition holds over a grid axis
+    #: a boolean metric (e.g. ``theory.prior.cond19_holds``: condition (19) from the run's g(0)) ringed on the
+    #: convergence-region panels, and its fraction against ||g(0)|| beside the fraction that passed
+    region_mark: str | None = None
+    region_mark_label: str = "condition holds"  #: the legend text of ``region_mark``
     logy: tuple[str, ...] = ()  #: metric keys plotted on a log scale
+    logx: tuple[str, ...] = ()  #: axis keys plotted on a log scale (positive values)
     x: tuple[str, ...] | None = None  #: the axis keys along x (default: every numeric axis)
     y: tuple[str, ...] | None = None  #: the metric keys plotted, ``passed`` included (default: all, then ``passed``)
 
@@ -293,10 +313,14 @@ class SweepSpec(_Strict):
                 raise ValueError(f"axes[{i}].key: {key} is on another axis already")
             if key in self.metrics:
                 raise ValueError(f"axes[{i}].key: {key} is also a metric (one column each)")
-        for key in list(self.plot.curves) + list(self.plot.logy) + list(self.plot.y or ()):
+        plot = self.plot
+        named = [*plot.curves, *plot.logy, *(plot.y or ()), *plot.bounds, *(b for v in plot.bounds.values() for b in v)]
+        named += [plot.holds.key] if plot.holds else []
+        named += [plot.region_mark] if plot.region_mark else []
+        for key in named:
             if key not in self.metrics and key != "passed":
                 raise ValueError(f"plot: {key!r} is not one of the metrics")
-        for key in self.plot.x or ():
+        for key in (*(self.plot.x or ()), *self.plot.logx):
             if key not in keys:
                 raise ValueError(f"plot.x: {key!r} is not an axis key")
         return self

@@ -161,10 +161,11 @@ def plot_summary(result: SweepResult, out_png: Path | str, *, dpi: int = 110) ->
     ok = np.array([e is None for e in table.column("error").to_pylist()], dtype=bool)
     quantities = _quantities(table, sweep)
     region_groups = labels[:4] if vectors else []
+    mark = sweep.spec.plot.region_mark
     panels = [(q, x) for q in quantities for x in xs]
     # one column per x axis; with a single x axis, the quantities side by side (three a row)
     width = len(xs) if len(xs) > 1 else min(3, len(panels))
-    n_cols = max(width, len(region_groups) * len(vectors), 1)
+    n_cols = max(width, (len(region_groups) + (1 if mark else 0)) * len(vectors), 1)
     n_plot_rows = math.ceil(len(panels) / width)
     n_rows = n_plot_rows + (1 if vectors else 0)
     fig = Figure(figsize=(4.3 * n_cols, 3.1 * n_rows))
@@ -180,7 +181,13 @@ def plot_summary(result: SweepResult, out_png: Path | str, *, dpi: int = 110) ->
         _panel(ax, x, y, use, grp, labels, is_bool, qkey in sweep.spec.plot.logy)
         if labels_x is not None:
             ax.set_xticks(range(len(labels_x)), labels_x, rotation=20, ha="right", fontsize=7)
+        _holds(ax, table, sweep, x, first=k == 0)
+        bounds = sweep.spec.plot.bounds.get(qkey, ())
+        for b in bounds:
+            _bound_lines(ax, x, _floats(table.column(b)), ok, grp, labels, b)
         curves = sweep.spec.plot.curves.get(qkey, ())
+        if bounds and not curves:
+            _legend(ax, "best")
         if curves and x.key in ("controller.epsilon", "controller.eta"):
             xd = np.linspace(np.nanmin(x.values), np.nanmax(x.values), 60)
             for name, style in zip(curves, ("--", "-."), strict=False):
@@ -189,8 +196,10 @@ def plot_summary(result: SweepResult, out_png: Path | str, *, dpi: int = 110) ->
                     lab = "ε_f (TransverseFunction)" if name == "eps_f" else "ε_f + ‖c_r‖max / k"
                     ax.plot(xd, yd, style, color="k", lw=1.3, label=lab)
             _legend(ax, "best")
-        elif k == 0 and len(labels) > 1:
+        elif k == 0 and (len(labels) > 1 or sweep.spec.plot.holds is not None):
             _legend(ax, "best")
+        if x.key in sweep.spec.plot.logx and np.nanmin(x.values) > 0:
+            ax.set_xscale("log")
         ax.set_xlabel(x.label, fontsize=8)
         ax.set_ylabel(qkey + (" (fraction)" if is_bool else ""), fontsize=8)
         left_out = int((~use).sum())
@@ -204,7 +213,8 @@ def plot_summary(result: SweepResult, out_png: Path | str, *, dpi: int = 110) ->
             if c >= width or r * width + c >= len(panels):
                 axes[r, c].set_axis_off()
     if vectors:
-        _regions(axes[-1], vectors, table, grp, region_groups)
+        marked = None if mark is None else np.array([v is True for v in table.column(mark).to_pylist()])
+        _regions(axes[-1], vectors, table, grp, region_groups, marked, sweep.spec.plot.region_mark_label)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))  # room for the title
     out_png.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_png.with_name(f".{out_png.name}.tmp")
@@ -268,11 +278,73 @@ def _panel(
         ax.set_ylim(-0.08, 1.08)
 
 
+def _holds(ax: Axes, table: pa.Table, sweep: Sweep, x: _X, *, first: bool) -> None:
+    """Shade the x range of a grid axis where ``plot.holds`` holds (median of its metric per x value below its
+    threshold), from midpoint to midpoint between the sampled values."""
+    h = sweep.spec.plot.holds
+    if h is None or x.random:
+        return
+    v = _floats(table.column(h.key))
+    xv = np.unique(x.values[np.isfinite(x.values)])
+    if xv.size < 2 or xv.size > GRID_MAX:
+        return
+    med = np.array([np.nanmedian(v[x.values == u]) if np.isfinite(v[x.values == u]).any() else np.nan for u in xv])
+    holds = med < h.below
+    log = x.key in sweep.spec.plot.logx and xv[0] > 0
+    u = np.log(xv) if log else xv  # midpoints on the scale the axis is drawn with
+    edges = np.concatenate([[u[0] - 0.5 * (u[1] - u[0])], 0.5 * (u[1:] + u[:-1]), [u[-1] + 0.5 * (u[-1] - u[-2])]])
+    edges = np.exp(edges) if log else edges
+    labelled = False
+    for i in np.nonzero(holds)[0]:
+        lab = h.label if first and not labelled else None
+        ax.axvspan(edges[i], edges[i + 1], color="#2ecc71", alpha=0.12, lw=0, label=lab)
+        labelled = True
+    if first and not holds.any():
+        ax.plot([], [], " ", label=f"{h.label}: nowhere")
+
+
+def _bound_lines(ax: Axes, x: _X, b: np.ndarray, ok: np.ndarray, grp: np.ndarray, labels: list[str], key: str) -> None:
+    """A tabulated bound's median per group and grid x value, dashed in the group's colour (absent where the
+    theory gives none, e.g. condition (19) fails)."""
+    if x.random:
+        return
+    for g in range(len(labels)):
+        sel = ok & (grp == g) & np.isfinite(x.values)
+        xv = np.unique(x.values[sel])
+        med = np.array([np.nanmedian(b[sel & (x.values == u)]) if np.isfinite(b[sel & (x.values == u)]).any()
+                        else np.nan for u in xv])  # fmt: skip
+        if np.isfinite(med).any():
+            ax.plot(xv, med, "--", color=COLOURS[g % len(COLOURS)], lw=1.1, marker="v", ms=3,
+                    label=f"{key} ({labels[g]})" if len(labels) > 1 else key)  # fmt: skip
+
+
+def _norms(key: str, arr: np.ndarray) -> tuple[np.ndarray, str]:
+    """||v|| of each row: the SE(2) norm (theta wrapped) for ``robot.initial_error``, else Euclidean."""
+    if key == "robot.initial_error" and arr.shape[1] == 3:
+        th = (arr[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        return np.sqrt(arr[:, 0] ** 2 + arr[:, 1] ** 2 + th**2), "‖g(0)‖"
+    return np.sqrt(np.nansum(arr**2, axis=1)), f"‖{key}‖"
+
+
+#: The error of a run whose target was not in view at t = 0 (outside the sensor's domain, not a divergence).
+NOT_VISIBLE = "target not fully visible in the first camera frame"
+
+
 def _regions(
-    row: Sequence[Axes], vectors: list[tuple[str, np.ndarray]], table: pa.Table, grp: np.ndarray, labels: list[str]
+    row: Sequence[Axes],
+    vectors: list[tuple[str, np.ndarray]],
+    table: pa.Table,
+    grp: np.ndarray,
+    labels: list[str],
+    marked: np.ndarray | None = None,
+    mark_label: str = "",
 ) -> None:
-    """The first two components of each vector axis, each run coloured by its outcome, one panel per group."""
-    errors = np.array([e is not None for e in table.column("error").to_pylist()])
+    """The first two components of each vector axis, each run coloured by its outcome, one panel per group; with
+    ``marked`` (a boolean per run), those runs ringed, and a panel of the fraction passed and marked against the
+    vector's norm (ten bins of equal counts, runs not in view at t = 0 left out)."""
+    error_col = table.column("error").to_pylist()
+    errors = np.array([e is not None for e in error_col])
+    unseen = np.array([e is not None and e.startswith(NOT_VISIBLE) for e in error_col])
     passed = np.array([bool(v) for v in table.column("passed").to_pylist()])
     k = 0
     for key, arr in vectors:
@@ -283,14 +355,46 @@ def _regions(
             for mask, colour, marker, name in (
                 (sel & passed, "#1a7f37", "o", "passed"),
                 (sel & ~passed & ~errors, "#e67e22", "s", "checks failed"),
-                (sel & errors, "#c0392b", "x", "run failed"),
+                (sel & errors & ~unseen, "#c0392b", "x", "run failed"),
+                (sel & unseen, "#b0b0b0", ".", "not in view at t = 0"),
             ):
                 if mask.any():
                     ax.scatter(arr[mask, 0], arr[mask, 1], s=9, c=colour, marker=marker, label=f"{name} ({mask.sum()})")
+            if marked is not None:
+                m = sel & marked
+                ax.scatter(arr[m, 0], arr[m, 1], s=34, facecolors="none", edgecolors="k", lw=0.7,
+                           label=f"{mark_label} ({m.sum()})")  # fmt: skip
             ax.set_xlabel(f"{key}[0]", fontsize=8)
             ax.set_ylabel(f"{key}[1]", fontsize=8)
             ax.set_title(lab if len(labels) > 1 else f"outcome over {key}", fontsize=8)
             _legend(ax, "best")
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+        if marked is not None:
+            ax = row[k]
+            k += 1
+            norm, name = _norms(key, arr)
+            for g, lab in enumerate(labels):
+                sel = (grp == g) & ~unseen & np.isfinite(norm)
+                if sel.sum() < 3:
+                    continue
+                c = COLOURS[g % len(COLOURS)]
+                edges = np.unique(np.quantile(norm[sel], np.linspace(0, 1, 11)))
+                which = np.clip(np.searchsorted(edges, norm[sel], side="right") - 1, 0, edges.size - 2)
+                centres = 0.5 * (edges[1:] + edges[:-1])
+                bins = [which == b for b in range(edges.size - 1)]
+                has = np.array([b.any() for b in bins])
+                f_pass = np.array([passed[sel][b].mean() if b.any() else np.nan for b in bins])
+                f_mark = np.array([marked[sel][b].mean() if b.any() else np.nan for b in bins])
+                tag = f" ({lab})" if len(labels) > 1 else ""
+                ax.plot(centres[has], f_pass[has], "o-", color=c, ms=3, lw=1.4, label=f"passed{tag}")
+                ax.plot(centres[has], f_mark[has], "v--", color=c, ms=3, lw=1.1, label=f"{mark_label}{tag}")
+            ax.set_xlabel(f"{name} (runs in view at t = 0)", fontsize=8)
+            ax.set_ylabel("fraction of runs", fontsize=8)
+            ax.set_ylim(-0.08, 1.6)  # room for the legend above the curves
+            ax.set_title(f"passed vs {mark_label}", fontsize=8)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=6.5, loc="upper center", ncol=2)
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
     for ax in row[k:]:

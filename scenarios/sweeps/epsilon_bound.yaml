@@ -2,7 +2,9 @@ name: epsilon_bound
 description: >-
   The ultimate bound against the size epsilon of the transverse function, on the paper's Fig. 5 scenario (moving
   target, ||c_r||max = 0.2, k = 0.5): max ||g|| after the 20 s transient for the true, model-based and model-free
-  estimators, beside eps_f (Proposition III.1) and eps_f + ||c_r||max / k (Proposition IV.1 with gamma1 = 0).
+  estimators, beside eps_f (Proposition III.1) and eps_f + ||c_r||max / k (Proposition IV.1 with gamma1 = 0), and
+  the a-priori Proposition IV.1 bound of each run (theory.prop41_prior = bound_ideal / (1 - gamma1(delta1)),
+  dashed; absent where condition (19) fails).
 scenario: ../fig5_pan_moving_target.yaml
 set: {recording.enabled: false, recording.figure: false}
 axes:
@@ -17,16 +19,24 @@ metrics:
   - max_norm_g_after.value
   - eps_f
   - theory.eps_bar
-  - theory.gamma1
+  - theory.bound_ideal
+  - theory.prop41_prior
+  - theory.gamma1_prior
+  - theory.prior.delta1
+  - theory.prior.cond19_holds
+  - theory.prior.max_alpha_step
+  - gamma1_observed
   - predicted_bound
   - final_norm_zhat
   - est_error_max
   - saturated_steps
 plot:
   curves: {max_norm_g_after.value: [eps_f, eps_bar]}
-  logy: [max_norm_g_after.value, final_norm_zhat, est_error_max]
+  bounds: {max_norm_g_after.value: [theory.prop41_prior]}
+  logy: [max_norm_g_after.value, final_norm_zhat, est_error_max, theory.prior.max_alpha_step]
   x: [controller.epsilon]
-  y: [max_norm_g_after.value, theory.gamma1, predicted_bound, final_norm_zhat, est_error_max, passed]
+  y: [max_norm_g_after.value, theory.prior.delta1, theory.prior.cond19_holds, theory.prior.max_alpha_step,
+      gamma1_observed, final_norm_zhat, est_error_max, passed]
 ci:
   set: {duration: 30}
   axes:
