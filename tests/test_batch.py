@@ -154,11 +154,10 @@ def test_failed_members_stop_like_single_runs():
 def test_unsupported_parts_are_named():
     with pytest.raises(batch.BatchUnsupported, match="backend"):
         batch.run_batch(scenario.load(SCENARIOS / "mujoco_fig4_pan_fixed_target.yaml"), [[0, 0, 0]])
-    with pytest.raises(batch.BatchUnsupported, match="estimator"):
-        batch.run_batch(
-            scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=["estimator.kind=model_based"]),
-            [[0, 0, 0]],
-        )
+    fig4 = scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml")
+    custom = fig4.model_copy(update={"estimator": fig4.estimator.model_copy(update={"kind": "lagged"})})
+    with pytest.raises(batch.BatchUnsupported, match="estimator.kind: the batched path has model_free, model_based"):
+        batch.run_batch(custom, [[0, 0, 0]])  # a registered estimator of unknown structure
 
 
 GEOMS = [sensor.Geometry(), sensor.Geometry(0.3, 0.2, (-2.0, 0.4, 0.3), 0.45, 0.07)]  # lateral mount, turned g_tr

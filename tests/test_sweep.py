@@ -195,7 +195,7 @@ def test_theory_curves_from_the_transverse_function():
 
 # -------------------------------------------------------------------------------------------------- execution
 def test_local_one_and_two_workers_give_the_same_table(tmp_path):
-    """Batched (true, model_free) and single (model_based) runs; 1 worker (in process) vs a pool of 2."""
+    """Batched runs of the three estimators; 1 worker (in process) vs a pool of 2."""
     kinds = {"key": "estimator.kind", "values": ["true", "model_free", "model_based"]}
     sw = _load(_spec(axes=[kinds, _spec()["axes"][1]], set={"duration": 4, "recording.figure": False}))
     one = sweep.run_sweep(sw, tmp_path / "one", workers=1, plots=False, log=lambda s: None)
@@ -203,7 +203,7 @@ def test_local_one_and_two_workers_give_the_same_table(tmp_path):
     assert one.complete and two.complete and one.table.num_rows == 9
     assert one.table.schema == two.table.schema
     assert _rows(one.table) == _rows(two.table)
-    assert set(one.table.column("batched").to_pylist()) == {True, False}
+    assert set(one.table.column("batched").to_pylist()) == {True}  # model_based too (tfservo.kernels.model_based)
     back = pq.read_table(tmp_path / "two" / "results.parquet")
     assert _rows(back) == _rows(two.table)
     for name in ("summary.png", "report.html", "sweep.json"):
@@ -256,15 +256,18 @@ def test_interrupted_sweep_keeps_the_finished_runs(tmp_path, monkeypatch):
 
 
 def test_batched_and_single_paths_give_the_same_table(tmp_path):
+    kinds = {"key": "estimator.kind", "values": ["true", "model_free", "model_based"]}
     data = _spec(repetitions=2, set={"duration": 8, "recording.figure": False, "camera.noise_px": 0.2})
+    data["axes"] = [kinds, data["axes"][1]]
     sw = _load(data)
     batched = sweep.run_sweep(sw, tmp_path / "b", workers=1, plots=False, log=lambda s: None)
     single = sweep.run_sweep(sw, tmp_path / "s", workers=1, batched=False, plots=False, log=lambda s: None)
     assert set(batched.table.column("batched").to_pylist()) == {True}
     assert set(single.table.column("batched").to_pylist()) == {False}
     _close(_rows(batched.table, ("wall_s", "batched")), _rows(single.table, ("wall_s", "batched")), 1e-12)
-    # the runs differ: 3 initial errors x (model_free: 2 seeds of noise; true: z_hat does not see the camera)
-    assert len({r["final_norm_zhat"] for r in _rows(single.table)}) == 3 * (2 + 1)
+    # the runs differ: 3 initial errors x (model_free, model_based: 2 seeds of noise; true: z_hat does not see the
+    # camera)
+    assert len({r["final_norm_zhat"] for r in _rows(single.table)}) == 3 * (2 + 2 + 1)
 
 
 def test_failed_runs_are_rows(tmp_path):
@@ -292,6 +295,83 @@ def test_ray_executor_gives_the_local_table(tmp_path):
     import ray as ray_mod
 
     assert not ray_mod.is_initialized()  # the local Ray started for the sweep is shut down
+
+
+# ------------------------------------------------------------------------------------------------ the figure
+def test_condition_spans():
+    """The x range where a metric's median (not its mean) is strictly below the threshold, merged, midpoints on
+    the axis's scale."""
+    from tfservo.sweep_report import condition_spans
+
+    x = np.array([0.5, 0.5, 1.0, 1.0, 1.0, 2.0, 4.0])
+    v = np.array([1.2, 1.0, 0.1, 0.1, 5.0, 0.5, 1.0])  # medians 1.1, 0.1, 0.5, 1.0 (= the threshold: not below)
+    assert condition_spans(x, v, 1.0) == [(0.75, 3.0)]
+    lo, hi = condition_spans(x, v, 1.0, log=True)[0]
+    assert lo == pytest.approx(math.sqrt(0.5)) and hi == pytest.approx(math.sqrt(8.0))
+    assert condition_spans(x, v, 1.2) == [(0.25, 5.0)]
+    assert condition_spans(x, v, 0.05) == []
+    assert condition_spans(np.array([1.0, 1.0]), np.array([0.0, 0.0]), 1.0) is None  # one value: no grid
+
+
+def test_summary_figure_draws_the_theory(tmp_path):
+    """plot.bounds (the a-priori bound per group and epsilon), plot.holds (where eq. 18 holds) and plot.region_mark
+    (the starts where condition (19) holds, ringed, and its fraction against ||g(0)||) draw the table's values."""
+    from tfservo.sweep_report import condition_spans, summary_figure
+
+    data = _spec(
+        set={"duration": 4, "recording.figure": False},
+        axes=[
+            {"key": "controller.epsilon", "values": [0.2, 0.3]},
+            {"key": "estimator.kind", "values": ["true", "model_free"]},
+            {
+                "key": "robot.initial_error",
+                "random": {"uniform": {"low": [-1.3, -0.5, -0.3], "high": [0.3, 0.5, 0.3]}},
+                "n": 3,
+            },
+        ],  # fmt: skip
+        metrics=[
+            "max_norm_g_after.value",
+            "theory.prop41_prior",
+            "theory.prior.eq18_norm",
+            "theory.prior.cond19_holds",
+        ],  # fmt: skip
+        plot={
+            "bounds": {"max_norm_g_after.value": ["theory.prop41_prior"]},
+            "holds": {"key": "theory.prior.eq18_norm", "below": 1.0, "label": "eq. (18) holds"},
+            "region_mark": "theory.prior.cond19_holds",
+            "region_mark_label": "(19) holds",
+            "y": ["max_norm_g_after.value", "passed"],
+        },
+    )
+    res = sweep.run_sweep(_load(data), tmp_path, workers=1, plots=False, log=lambda s: None)
+    rows = res.table.to_pylist()
+    fig = summary_figure(res)
+    axes = fig.axes
+    # the bound: one dashed line per group whose (19) holds somewhere, at the median of its runs per epsilon
+    true = [r for r in rows if r["estimator.kind"] == "true" and r["error"] is None]
+    assert any(
+        r["theory.prior.cond19_holds"] for r in true
+    )  # the true pose: gamma1 = 0, (19) holds from ||g(0)|| < ~1.9
+    line = next(ln for ln in axes[0].get_lines() if ln.get_label() == "theory.prop41_prior (kind=true)")
+    for e, y in zip(line.get_xdata(), line.get_ydata(), strict=True):
+        vals = [r["theory.prop41_prior"] for r in true if r["controller.epsilon"] == e and r["theory.prop41_prior"]]
+        assert y == pytest.approx(np.median(vals), abs=1e-12)
+    # eq. (18): true estimates have ||I - dpsi/dg|| = 0, model-free ones ~0.05: it holds on the whole grid
+    spans = condition_spans(np.array([r["controller.epsilon"] for r in rows]),
+                            np.array([r["theory.prior.eq18_norm"] for r in rows]), 1.0)  # fmt: skip
+    assert np.allclose(spans, [(0.15, 0.35)], rtol=0, atol=1e-12)
+    shaded = [p for p in axes[0].patches if p.get_label() == "eq. (18) holds"]
+    assert len(shaded) == 1 and shaded[0].get_x() == pytest.approx(0.15)
+    # the region panels: each group's starts where (19) holds are ringed, exactly those
+    for kind in ("true", "model_free"):
+        ax = next(a for a in axes if a.get_title() == f"kind={kind}")
+        ring = next(c for c in ax.collections if c.get_label().startswith("(19) holds"))
+        want = [
+            r["robot.initial_error"][:2] for r in rows if r["estimator.kind"] == kind and r["theory.prior.cond19_holds"]
+        ]
+        got = ring.get_offsets()
+        assert sorted(map(tuple, np.asarray(got).tolist())) == sorted(map(tuple, want)), kind
+    assert any(a.get_title() == "passed vs (19) holds" for a in axes)
 
 
 # ------------------------------------------------------------------------------------------------------- CLI

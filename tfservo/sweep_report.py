@@ -146,9 +146,19 @@ def _quantities(table: pa.Table, sweep: Sweep) -> list[tuple[str, np.ndarray, bo
 
 def plot_summary(result: SweepResult, out_png: Path | str, *, dpi: int = 110) -> Path:
     """Write ``summary.png`` of a sweep's table (see the module docstring) to ``out_png`` and return the path."""
+    out_png = Path(out_png)
+    fig = summary_figure(result)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_png.with_name(f".{out_png.name}.tmp")
+    fig.savefig(tmp, dpi=dpi, format="png")
+    os.replace(tmp, out_png)
+    return out_png
+
+
+def summary_figure(result: SweepResult) -> Figure:
+    """The figure of ``summary.png`` (a matplotlib Figure, not drawn to a file)."""
     from .sweep import theory_curve
 
-    out_png = Path(out_png)
     table, sweep = result.table, result.sweep
     xs, vectors, cats = _x_axes(table, sweep)
     labels, grp = _groups(table, cats)
@@ -216,11 +226,7 @@ def plot_summary(result: SweepResult, out_png: Path | str, *, dpi: int = 110) ->
         marked = None if mark is None else np.array([v is True for v in table.column(mark).to_pylist()])
         _regions(axes[-1], vectors, table, grp, region_groups, marked, sweep.spec.plot.region_mark_label)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))  # room for the title
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_png.with_name(f".{out_png.name}.tmp")
-    fig.savefig(tmp, dpi=dpi, format="png")
-    os.replace(tmp, out_png)
-    return out_png
+    return fig
 
 
 def _legend(ax: Axes, loc: Literal["best", "upper left"]) -> None:
@@ -284,23 +290,38 @@ def _holds(ax: Axes, table: pa.Table, sweep: Sweep, x: _X, *, first: bool) -> No
     h = sweep.spec.plot.holds
     if h is None or x.random:
         return
-    v = _floats(table.column(h.key))
-    xv = np.unique(x.values[np.isfinite(x.values)])
-    if xv.size < 2 or xv.size > GRID_MAX:
+    spans = condition_spans(x.values, _floats(table.column(h.key)), h.below, log=x.key in sweep.spec.plot.logx)
+    if spans is None:
         return
-    med = np.array([np.nanmedian(v[x.values == u]) if np.isfinite(v[x.values == u]).any() else np.nan for u in xv])
-    holds = med < h.below
-    log = x.key in sweep.spec.plot.logx and xv[0] > 0
+    for i, (lo, hi) in enumerate(spans):
+        ax.axvspan(lo, hi, color="#2ecc71", alpha=0.12, lw=0, label=h.label if first and i == 0 else None)
+    if first and not spans:
+        ax.plot([], [], " ", label=f"{h.label}: nowhere")
+
+
+def condition_spans(
+    x: np.ndarray, v: np.ndarray, below: float, *, log: bool = False
+) -> list[tuple[float, float]] | None:
+    """The x intervals of a grid where the median of ``v`` over the runs at each x value is below ``below``: one
+    interval per such value, from the midpoint to its left neighbour to the one to its right (geometric midpoints
+    with ``log``; the ends mirrored), adjacent ones merged. None for a grid of fewer than 2 or more than
+    :data:`GRID_MAX` values."""
+    xv = np.unique(x[np.isfinite(x)])
+    if xv.size < 2 or xv.size > GRID_MAX:
+        return None
+    med = np.array([np.nanmedian(v[x == u]) if np.isfinite(v[x == u]).any() else np.nan for u in xv])
+    holds = med < below
+    log = log and xv[0] > 0
     u = np.log(xv) if log else xv  # midpoints on the scale the axis is drawn with
     edges = np.concatenate([[u[0] - 0.5 * (u[1] - u[0])], 0.5 * (u[1:] + u[:-1]), [u[-1] + 0.5 * (u[-1] - u[-2])]])
     edges = np.exp(edges) if log else edges
-    labelled = False
-    for i in np.nonzero(holds)[0]:
-        lab = h.label if first and not labelled else None
-        ax.axvspan(edges[i], edges[i + 1], color="#2ecc71", alpha=0.12, lw=0, label=lab)
-        labelled = True
-    if first and not holds.any():
-        ax.plot([], [], " ", label=f"{h.label}: nowhere")
+    spans: list[tuple[float, float]] = []
+    for i in np.nonzero(holds)[0].tolist():
+        if spans and i > 0 and holds[i - 1]:
+            spans[-1] = (spans[-1][0], float(edges[i + 1]))
+        else:
+            spans.append((float(edges[i]), float(edges[i + 1])))
+    return spans
 
 
 def _bound_lines(ax: Axes, x: _X, b: np.ndarray, ok: np.ndarray, grp: np.ndarray, labels: list[str], key: str) -> None:
