@@ -374,6 +374,27 @@ def test_summary_figure_draws_the_theory(tmp_path):
     assert any(a.get_title() == "passed vs (19) holds" for a in axes)
 
 
+@pytest.mark.parametrize("kind", ["true", "model_free"])
+def test_cond19_radius_is_where_condition_19_holds(kind):
+    """theory.cond19_radius: (19) holds from g(0) (theory.with_initial_error, as every run reports it) exactly when
+    ||g(0)|| is below it, on both sides of it; for the model-free Fig. 4 it is far inside the converging starts."""
+    from tfservo import theory
+
+    sw = sweep.load_sweep(SWEEPS / "convergence_region.yaml")
+    r = sweep.cond19_radius(sw, {"estimator.kind": kind})
+    assert r is not None
+    sim = build(sweep.point_scenario(sw, {"estimator.kind": kind}, 0), log=lambda s: None)
+    u = np.array([-0.6, 0.64, 0.48])  # a unit direction
+    for f in (0.5, 0.98, 1.02, 1.5):
+        holds = theory.with_initial_error(sim.prior, f * r * u)["prop41"]["cond19_holds"]
+        assert holds == (f < 1), (f, r)
+    if kind == "model_free":  # gamma1(delta) < 1 - bound_ideal / delta only on small balls: r ~ 0.09
+        assert 0.02 < r < 0.2, r
+    else:  # gamma1 = 0: every sampled ball qualifies; r = delta_max - 2 eps_f, a sampling limit
+        eps_f = sim.theory["eps_f"]
+        assert r == pytest.approx(sim.prior["estimator"]["gamma1_curve"]["delta"][-1] - 2 * eps_f, abs=1e-12)
+
+
 # ------------------------------------------------------------------------------------------------------- CLI
 def _cli(*args, env=None, cwd=None):
     return subprocess.run(

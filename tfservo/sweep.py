@@ -245,6 +245,9 @@ class PlotSpec(_Strict):
     #: convergence-region panels, and its fraction against ||g(0)|| beside the fraction that passed
     region_mark: str | None = None
     region_mark_label: str = "condition holds"  #: the legend text of ``region_mark``
+    #: a theory radius on the convergence-region panels (a circle) and beside ``region_mark`` (a line): ``cond19``
+    #: = the largest ||g(0)|| for which condition (19) holds (:func:`cond19_radius`, one build per group)
+    region_radius: Literal["cond19"] | None = None
     logy: tuple[str, ...] = ()  #: metric keys plotted on a log scale
     logx: tuple[str, ...] = ()  #: axis keys plotted on a log scale (positive values)
     x: tuple[str, ...] | None = None  #: the axis keys along x (default: every numeric axis)
@@ -1027,6 +1030,17 @@ def _version() -> str:
 
 
 # ------------------------------------------------------------------------------------------- theory curves
+def cond19_radius(sweep: Sweep, params: dict[str, Any]) -> float | None:
+    """:func:`tfservo.theory.cond19_radius` of one point of the sweep (``params``: axis key -> value, the
+    ``robot.initial_error`` irrelevant): the largest ||g(0)|| for which condition (19) holds, from the a-priori
+    analysis of the point's built scenario (the model-free estimator calibrated with the sweep's first seed)."""
+    from .build import build
+    from .theory import cond19_radius as radius
+
+    sim = build(point_scenario(sweep, params, sweep.spec.seed), log=lambda s: None)
+    return radius(sim.prior)
+
+
 def theory_curve(sweep: Sweep, name: str, x_key: str, x: np.ndarray) -> np.ndarray | None:
     """A theory curve (:data:`CURVES`) over ``x``, the values of ``x_key`` (``controller.epsilon`` or
     ``controller.eta``), the other quantities from the base scenario (eta or epsilon, K, the motion's ||c_r||max

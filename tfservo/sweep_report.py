@@ -224,7 +224,8 @@ def summary_figure(result: SweepResult) -> Figure:
                 axes[r, c].set_axis_off()
     if vectors:
         marked = None if mark is None else np.array([v is True for v in table.column(mark).to_pylist()])
-        _regions(axes[-1], vectors, table, grp, region_groups, marked, sweep.spec.plot.region_mark_label)
+        radii = _radii(result, grp, len(region_groups)) if sweep.spec.plot.region_radius else None
+        _regions(axes[-1], vectors, table, grp, region_groups, marked, sweep.spec.plot.region_mark_label, radii)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))  # room for the title
     return fig
 
@@ -347,6 +348,20 @@ def _norms(key: str, arr: np.ndarray) -> tuple[np.ndarray, str]:
     return np.sqrt(np.nansum(arr**2, axis=1)), f"‖{key}‖"
 
 
+def _radii(result: SweepResult, grp: np.ndarray, n: int) -> list[float | None]:
+    """``plot.region_radius`` for each of the first ``n`` groups: from the point of the group's first run (its
+    axis values but ``robot.initial_error``)."""
+    from .sweep import cond19_radius
+
+    sweep, table = result.sweep, result.table
+    out: list[float | None] = []
+    for g in range(n):
+        i = int(np.nonzero(grp == g)[0][0])
+        params = {a.key: table.column(a.key)[i].as_py() for a in sweep.spec.axes if a.key != "robot.initial_error"}
+        out.append(cond19_radius(sweep, params))
+    return out
+
+
 #: The error of a run whose target was not in view at t = 0 (outside the sensor's domain, not a divergence).
 NOT_VISIBLE = "target not fully visible in the first camera frame"
 
@@ -359,6 +374,7 @@ def _regions(
     labels: list[str],
     marked: np.ndarray | None = None,
     mark_label: str = "",
+    radii: list[float | None] | None = None,
 ) -> None:
     """The first two components of each vector axis, each run coloured by its outcome, one panel per group; with
     ``marked`` (a boolean per run), those runs ringed, and a panel of the fraction passed and marked against the
@@ -385,6 +401,12 @@ def _regions(
                 m = sel & marked
                 ax.scatter(arr[m, 0], arr[m, 1], s=34, facecolors="none", edgecolors="k", lw=0.7,
                            label=f"{mark_label} ({m.sum()})")  # fmt: skip
+            r = radii[g] if radii is not None else None
+            if r is not None:  # the ball ||g(0)|| < r, at theta = 0
+                t = np.linspace(0, 2 * np.pi, 200)
+                ax.plot(r * np.cos(t), r * np.sin(t), "k--", lw=1.0, label=f"‖g(0)‖ = {r:.3g}: (19) below")
+            elif radii is not None:
+                ax.plot([], [], " ", label="(19) holds from no g(0)")
             ax.set_xlabel(f"{key}[0]", fontsize=8)
             ax.set_ylabel(f"{key}[1]", fontsize=8)
             ax.set_title(lab if len(labels) > 1 else f"outcome over {key}", fontsize=8)
@@ -410,6 +432,9 @@ def _regions(
                 tag = f" ({lab})" if len(labels) > 1 else ""
                 ax.plot(centres[has], f_pass[has], "o-", color=c, ms=3, lw=1.4, label=f"passed{tag}")
                 ax.plot(centres[has], f_mark[has], "v--", color=c, ms=3, lw=1.1, label=f"{mark_label}{tag}")
+                r = radii[g] if radii is not None else None
+                if r is not None:
+                    ax.axvline(r, color=c, ls=":", lw=1.2, label=f"(19) radius {r:.3g}{tag}")
             ax.set_xlabel(f"{name} (runs in view at t = 0)", fontsize=8)
             ax.set_ylabel("fraction of runs", fontsize=8)
             ax.set_ylim(-0.08, 1.6)  # room for the legend above the curves

@@ -791,6 +791,24 @@ def _prop41(
     warnings.append(f"condition (19) fails: {prop41['why_not']}; Proposition IV.1 gives no a-priori bound")
 
 
+def cond19_radius(p: dict[str, Any]) -> float | None:
+    """The largest ||g(0)|| for which condition (19) holds on :func:`prior`'s sampled gamma1(delta): the sup over
+    the sampled delta with gamma1(delta) < 1 and bound_ideal / (1 - gamma1(delta)) < delta of delta - 2 eps_f
+    (the same tests as ``prop41``; (19) holds from g(0) iff ||g(0)|| is below it). None where no delta qualifies
+    (a biased estimate, no ideal-case bound, no gamma1 curve); a sampling limit when ``delta1_is_sampling_limit``."""
+    est, gain = p.get("estimator") or {}, p.get("gain") or {}
+    curve, bound = est.get("gamma1_curve"), gain.get("bound_ideal")
+    if curve is None or bound is None or est.get("biased"):
+        return None
+    d = np.asarray(curve["delta"])
+    g1 = np.array([np.nan if v is None else v for v in curve["gamma1"]])
+    with np.errstate(all="ignore"):
+        eps_bar = np.where(g1 < 1, bound / (1 - g1), np.inf)
+    ok = np.isfinite(g1) & (g1 < 1) & (eps_bar < d)
+    r = d[ok] - 2 * p["transverse"]["eps_f"]
+    return float(r.max()) if r.size and r.max() > 0 else None
+
+
 def _gamma2_curve(psi: EstimatorMap, sampling: Sampling) -> dict[str, Any]:
     """Eq. (20) for growing balls: gamma2(delta) = max ||d psi/dg (g) - d psi/dg (0)|| / ||g|| over the sampled
     B(delta) (central differences, visible poses), delta on 16 radii up to FINE_RADIUS."""

@@ -27,6 +27,7 @@ plot:
   y: [max_norm_g_after.value, final_norm_zhat, passed]
   region_mark: theory.prior.cond19_holds
   region_mark_label: (19) holds
+  region_radius: cond19
 ci:
   set: {duration: 30}
   axes:
