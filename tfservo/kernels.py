@@ -310,7 +310,7 @@ def solve3(o: Ops, A: Sequence[Num], b: Sequence[Num]) -> tuple[G, Num]:
 
 #: The largest Gauss-Newton step of :func:`model_based` (m and rad): a far start cannot jump past the camera.
 GN_MAX_STEP = 0.5
-#: After the last iteration, a solve is accepted when every |phi_s(g, xi) - s| is below this.
+#: After the last iteration, a solve is accepted when every abs(phi_s(g, xi) - s) is below this.
 GN_RESIDUAL_OK = 1e-9
 #: With :data:`VECTOR`, once at most this many members are still iterating they finish with :data:`SCALAR`
 #: (the same lines): an iteration on arrays costs ~180 us for any N <= 128, on floats ~12 us a member.
@@ -325,7 +325,7 @@ def model_based(
 
     Each iteration: r = phi_s(g) - s; a non-finite r fails; step = (d phi_s / d g)^-1 r (a singular Jacobian
     fails); a step longer than :data:`GN_MAX_STEP` is scaled to it; g -= step; converged when the unscaled step is
-    shorter than ``tol``. After ``max_iter`` iterations, converged when |r| < :data:`GN_RESIDUAL_OK`. With
+    shorter than ``tol``. After ``max_iter`` iterations, converged when every abs(r) < :data:`GN_RESIDUAL_OK`. With
     :data:`VECTOR` every member follows this rule on its own (a member that stops keeps its g); with
     :data:`SCALAR` an arithmetic error (a division by X = 0) is a failure, as the non-finite value it makes in
     :data:`VECTOR` is. Members where ``active`` is false are not solved (they keep ``g0``, not converged).

@@ -205,7 +205,7 @@ def summary_figure(result: SweepResult) -> Figure:
                 if yd is not None:
                     lab = "ε_f (TransverseFunction)" if name == "eps_f" else "ε_f + ‖c_r‖max / k"
                     ax.plot(xd, yd, style, color="k", lw=1.3, label=lab)
-            _legend(ax, "best")
+            _legend(ax, "lower right")  # the eps_f curve rises from the lower left; the data sit above it
         elif k == 0 and (len(labels) > 1 or sweep.spec.plot.holds is not None):
             _legend(ax, "best")
         if x.key in sweep.spec.plot.logx and np.nanmin(x.values) > 0:
@@ -230,9 +230,9 @@ def summary_figure(result: SweepResult) -> Figure:
     return fig
 
 
-def _legend(ax: Axes, loc: Literal["best", "upper left"]) -> None:
+def _legend(ax: Axes, loc: Literal["best", "upper left", "lower right"]) -> None:
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7, loc=loc)
+        ax.legend(fontsize=6.5, loc=loc, framealpha=0.75)
 
 
 def _panel(
