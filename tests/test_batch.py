@@ -208,3 +208,27 @@ def test_gauss_newton_step_limit_and_failures():
         assert okk == ok[k]
         if okk:
             assert_close(gk, np.array(g)[:, k], 1e-15)
+
+
+@pytest.mark.parametrize("max_iter", [2, 3, 4, 6])
+def test_gauss_newton_on_arrays_follows_each_member(max_iter, monkeypatch, rng):
+    """VECTOR (arrays throughout, or the last few iterating members on floats) and SCALAR member by member: the same
+    verdict and the same pose, for solves cut short at max_iter and for failed ones."""
+    model = kernels.SensorModel.of(GEOMS[1])
+    g_true = rng.uniform([-1.2, -0.6, -0.5], [0.6, 0.6, 0.5], (12, 3))
+    xi = rng.uniform(-0.3, 0.3, 12)
+    s = sensor.phi_s(g_true, xi, GEOMS[1])
+    s[0] = 0.0  # no pose gives it
+    start = g_true + rng.normal(size=(12, 3)) * np.logspace(-6, -0.5, 12)[:, None]  # warm starts, near to far
+    g0 = tuple(start.T)
+    scalar = [kernels.model_based(kernels.SCALAR, model, tuple(s[k].tolist()), float(xi[k]), tuple(start[k].tolist()),
+                                  max_iter, 1e-10) for k in range(12)]  # fmt: skip
+    ok_s = np.array([ok for _, ok in scalar])
+    assert not ok_s[0]
+    assert 1 < ok_s.sum() < 11 or max_iter == 6, ok_s  # cut short: some converge, some not
+    for tail in (0, 2, 6, 11):  # the hand-over to floats after 0 to a few iterations
+        monkeypatch.setattr(kernels, "GN_SCALAR_TAIL", tail)
+        g, ok = kernels.model_based(kernels.VECTOR, model, tuple(s.T), xi, g0, max_iter, 1e-10)
+        assert ok.tolist() == ok_s.tolist(), (tail, ok, ok_s)
+        for k in np.nonzero(ok)[0]:
+            assert_close(np.array(g)[:, k], scalar[k][0], 1e-12)
