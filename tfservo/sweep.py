@@ -918,7 +918,8 @@ def run_sweep(
 
     ``executor``: ``local`` (a process pool of ``workers``, default ``os.cpu_count()``; 1 runs in this process) or
     ``ray`` (the cluster at ``address``, else a local Ray of ``workers`` CPUs for the sweep). ``batched=False``
-    runs every run singly (the same table to 1e-12). ``max_runs``: stop after the tasks that hold that many runs
+    runs every run singly (the same table to 1e-12, except where the loop amplifies rounding: at eps = 0.05 and
+    30 Hz the two paths part after ~30 s). ``max_runs``: stop after the tasks that hold that many runs
     (then resume). ``progress``: a tqdm bar (default: when stderr is a terminal). ``plots``: write summary.png and
     report.html. Ctrl-C stops the sweep with the finished runs in results.parquet (``interrupted``).
     Raises :class:`SweepError` (bad spec, folder in use) and :class:`ExecutorUnavailable`.
