@@ -285,6 +285,28 @@ def test_failed_runs_are_rows(tmp_path):
     assert rows[2]["error"].startswith("build: ") and rows[2]["passed"] is None and rows[2]["final_norm_zhat"] is None
 
 
+def test_passed_column_counts_not_evaluated_checks_as_not_failed():
+    """A run whose only failing-looking check could not be evaluated is a passed row, as in `tfservo check`."""
+    spec = _load(_spec(axes=[{"key": "estimator.kind", "values": ["true", "model_free", "model_based"]}]))
+    runs = sweep.expand(spec)
+    ok = {"name": "a", "status": "pass", "passed": True}
+    ne = {"name": "b", "status": "not_evaluated", "passed": None, "reason": "the run ends before t"}
+    bad = {"name": "c", "status": "fail", "passed": False}
+    checks = [[ok, ne], [ok, bad], [ne]]
+    rows = {
+        r.run_id: sweep._row(
+            {"run_id": r.run_id, "index": r.index, "params": r.params, "seed": r.seed, "repetition": r.repetition},
+            {"checks": c},
+            None,
+            0.0,
+            False,
+        )
+        for r, c in zip(runs, checks, strict=True)
+    }
+    table, _ = sweep.build_table(spec, runs, rows)
+    assert table.column("passed").to_pylist() == [True, False, True]
+
+
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed (pip install tfservo[ray])")
 def test_ray_executor_gives_the_local_table(tmp_path):
     data = _spec(axes=[{"key": "estimator.kind", "values": ["true", "model_free"]}, _spec()["axes"][1]])

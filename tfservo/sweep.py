@@ -58,6 +58,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator, model_validator
 
 from . import scenario as scenario_mod
+from .metrics import checks_ok
 from .scenario import Scenario, ScenarioError
 from .simulation import json_default
 
@@ -881,7 +882,7 @@ def build_table(sweep: Sweep, runs: Sequence[Run], rows: dict[str, dict[str, Any
         cols[key] = _column([None if v is _MISSING else v for v in vals])
     cols["passed"] = pa.array(
         [
-            None if m is None else (e is None and all(c.get("passed") for c in m.get("checks", [])))
+            None if m is None else (e is None and checks_ok(m.get("checks", [])))  # not evaluated is not failed
             for m, e in zip(metrics, errors, strict=True)
         ],
         pa.bool_(),
