@@ -51,6 +51,7 @@ MODULES = (
     "tfservo.sweep_report",
     "tfservo.bounds",
     "tfservo.expr",
+    "tfservo.yamlio",
     "tfservo.record",
     "tfservo.record.blueprint",
     "tfservo.record.camera_view",

@@ -1,22 +1,136 @@
 """Command line: ``tfservo run | check | analyze | report | sweep | bench`` (exit codes in DESIGN.md: 0 ok, 1
-check failed, 2 bad input, 3 the run failed)."""
+check failed, 2 bad input, 3 the run failed).
+
+Exit codes: 0 success; 1 only for a failed ``expect:`` bound (``--check``); 2 only for bad input found before the
+run starts (the file, a value, ``--out``, ``--connect``), one line ``tfservo: error: FILE: field: reason``; 3 the run
+failed or was interrupted (partial outputs written), or any unexpected error: one line, and the traceback in
+``error.log`` in the output directory (``--debug`` also prints it).
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
+import socket
 import sys
+import tempfile
+import traceback
+import urllib.parse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from .scenario import Scenario
 
-#: Exit codes: 0 ok, 1 an ``expect:`` check failed, 2 bad input (scenario, build), 3 the run failed or was interrupted.
+#: Exit codes: 0 ok, 1 an ``expect:`` check failed, 2 bad input (before the run), 3 the run failed, was
+#: interrupted, or an unexpected error
 EXIT_OK, EXIT_CHECK, EXIT_INPUT, EXIT_RUN = 0, 1, 2, 3
+
+#: seconds ``--connect`` waits for the viewer to accept a connection before the run is refused
+CONNECT_TIMEOUT_S = 3.0
+
+
+class _State:
+    """What the error handler of :func:`main` needs: ``--debug``, and the directory for ``error.log``."""
+
+    debug = False
+    log_dir: Path | None = None
 
 
 def _err(msg: str) -> None:
     print(f"tfservo: error: {msg}", file=sys.stderr)
+    if _State.debug and sys.exc_info()[0] is not None:
+        traceback.print_exc()
+
+
+class InputError(ValueError):
+    """A command-line argument refused before the run (exit 2)."""
+
+
+def _created_dirs(path: Path) -> list[Path]:
+    """The missing directories of ``path``, outermost first."""
+    missing: list[Path] = []
+    p = path
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    return missing[::-1]
+
+
+def check_out_dir(path: Path, option: str = "--out") -> None:
+    """InputError unless ``path`` is (or can be created as) a directory this process can write files in.
+
+    Tried, not guessed (permissions say little to root, or on /proc): the missing directories are created, a file
+    is created and removed in it, and the directories created for the test are removed again."""
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{option} {path}: exists and is not a directory")
+    made = _created_dirs(path)
+    try:
+        for d in made:
+            d.mkdir()
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".tfservo-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise InputError(f"{option} {path}: cannot write there ({e.strerror or type(e).__name__})") from None
+    finally:
+        for d in reversed(made):
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+
+
+def check_out_file(path: Path, option: str = "--out") -> None:
+    """InputError unless ``path`` names a file (not a directory) in a directory that exists."""
+    if path.is_dir():
+        raise InputError(f"{option} {path}: is a directory (give a file name, e.g. {path / 'report.html'})")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"{option} {path}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{option} {path}: {parent} is not writable")
+
+
+def check_viewer(url: str) -> None:
+    """InputError unless a Rerun viewer accepts a TCP connection at ``url`` within CONNECT_TIMEOUT_S (Rerun itself
+    would buffer the whole run and wait for the viewer for minutes at the end)."""
+    parts = urllib.parse.urlsplit(url)
+    host = parts.hostname
+    try:
+        port = parts.port or 9876
+    except ValueError:
+        raise InputError(f"--connect {url}: bad port") from None
+    if not host or not parts.scheme.endswith(("http", "https")):
+        raise InputError(f"--connect {url}: expected a URL like rerun+http://127.0.0.1:9876/proxy")
+    try:
+        socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as e:
+        reason = e.strerror or type(e).__name__
+        raise InputError(f"--connect {url}: no viewer at {host}:{port} ({reason})") from None
+
+
+def _unexpected(e: BaseException) -> int:
+    """Exit 3 for an error no check foresaw: one line, the traceback in ``error.log`` (the output directory when
+    known, else a temporary file), printed too with ``--debug``."""
+    text = "".join(traceback.format_exception(type(e), e, e.__traceback__))
+    where = None
+    candidates = [_State.log_dir / "error.log"] if _State.log_dir is not None else []
+    candidates.append(Path(tempfile.gettempdir()) / f"tfservo-error-{os.getpid()}.log")
+    for path in candidates:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text, encoding="utf-8")
+            where = path
+            break
+        except OSError:
+            continue
+    first = " ".join(str(e).split())[:300]
+    saved = f"traceback in {where}" if where is not None else "the traceback could not be written"
+    print(f"tfservo: error: unexpected {type(e).__name__}: {first} ({saved})", file=sys.stderr)
+    if _State.debug:
+        print(text, file=sys.stderr, end="")
+    return EXIT_RUN
 
 
 def _print_checks(checks: list[dict]) -> None:
@@ -70,10 +184,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     try:
         scn = load_scenario(Path(args.scenario), args.set or [], ci=args.ci)
-    except ScenarioError as e:
+        out = Path(args.out) if args.out else Path("runs") / scn.name
+        check_out_dir(out)
+        if args.connect:
+            check_viewer(args.connect)
+    except (ScenarioError, InputError) as e:
         _err(str(e))
         return EXIT_INPUT
-    out = Path(args.out) if args.out else Path("runs") / scn.name
+    _State.log_dir = out
     _warn_unevaluable(scn)
     print(f"tfservo: running {scn.name} ({scn.backend}, {scn.duration:g} s) -> {out}/")
     try:
@@ -119,6 +237,13 @@ def cmd_check(args: argparse.Namespace) -> int:
     """``tfservo check PATHS...``: run every scenario found (:func:`tfservo.suite.run_suite`); the exit code."""
     from .suite import run_suite
 
+    if args.out:
+        try:
+            check_out_dir(Path(args.out))
+        except InputError as e:
+            _err(str(e))
+            return EXIT_INPUT
+        _State.log_dir = Path(args.out)
     return run_suite(
         [Path(p) for p in args.paths],
         ci=args.ci,
@@ -146,6 +271,12 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         _err(f"--run {args.run}: not a directory")
         return EXIT_INPUT
     out = Path(args.out) if args.out else Path("runs") / scn.name / "analysis"
+    try:
+        check_out_dir(out)
+    except InputError as e:
+        _err(str(e))
+        return EXIT_INPUT
+    _State.log_dir = out
     print(f"tfservo: analyzing {scn.name} ({scn.estimator.kind} estimator) -> {out}/")
     try:
         a = analyze(scn, run_dir=args.run, log=lambda s: print(f"  {s}"))
@@ -168,6 +299,12 @@ def cmd_report(args: argparse.Namespace) -> int:
     if missing:
         _err(f"{missing[0]}: no metrics.json (not a run directory)")
         return EXIT_INPUT
+    try:
+        check_out_file(Path(args.out))
+    except InputError as e:
+        _err(str(e))
+        return EXIT_INPUT
+    _State.log_dir = Path(args.out).parent
     out = build_report(dirs, Path(args.out))
     print(f"tfservo: report written to {out}")
     return EXIT_OK
@@ -182,6 +319,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         sweep = load_sweep(Path(args.sweep), ci=args.ci)
         out = Path(args.out) if args.out else Path("runs") / sweep.spec.name
+        check_out_dir(out)
+    except (SweepError, InputError) as e:
+        _err(str(e))
+        return EXIT_INPUT
+    _State.log_dir = out
+    try:
         res = run_sweep(
             sweep,
             out,
@@ -217,11 +360,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """The ``tfservo`` command: parse ``argv`` (default ``sys.argv[1:]``), run the subcommand, return its exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    _State.debug, _State.log_dir = "--debug" in argv, None
     try:
         return _main(argv)
     except KeyboardInterrupt:  # outside a run's loop (which handles it itself and writes partial outputs)
         _err("interrupted")
         return EXIT_RUN
+    except Exception as e:  # noqa: BLE001 - any error no check foresaw: exit 3, one line, traceback in error.log
+        return _unexpected(e)
 
 
 def _main(argv: list[str] | None) -> int:
@@ -236,9 +383,13 @@ def _main(argv: list[str] | None) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``tfservo`` argument parser (every subcommand but ``bench``, which has its own: :mod:`tfservo.bench`)."""
-    p = argparse.ArgumentParser(prog="tfservo", description=__doc__)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", help="print the traceback of an error too")
+    p = argparse.ArgumentParser(
+        prog="tfservo", description=__doc__, parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = p.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run one scenario file")
+    r = sub.add_parser("run", parents=[common], help="run one scenario file")
     r.add_argument("scenario", help="the scenario file (YAML, schema in tfservo/scenario.py)")
     r.add_argument("--out", help="output directory (default runs/NAME)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
@@ -251,7 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spawn", action="store_true", help="stream to a newly spawned Rerun viewer")
     r.add_argument("--connect", metavar="URL", help="stream to a running Rerun viewer (gRPC URL)")
     r.set_defaults(func=cmd_run)
-    c = sub.add_parser("check", help="run every scenario found and check its expect: bounds")
+    c = sub.add_parser("check", parents=[common], help="run every scenario found and check its expect: bounds")
     c.add_argument("paths", nargs="+", help="scenario files or directories of them")
     c.add_argument("--ci", action="store_true", help="run each scenario in its CI form (ci: block)")
     c.add_argument("--out", help="write each run's outputs under this directory")
@@ -259,20 +410,24 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override in every scenario")
     c.add_argument("--strict", action="store_true", help="a check not evaluated fails its scenario too")
     c.set_defaults(func=cmd_check)
-    a = sub.add_parser("analyze", help="the theory known before a run: analysis.json and analysis.png")
+    a = sub.add_parser(
+        "analyze", parents=[common], help="the theory known before a run: analysis.json and analysis.png"
+    )
     a.add_argument("scenario", help="the scenario file (YAML) to analyze")
     a.add_argument("--out", help="output directory (default runs/NAME/analysis)")
     a.add_argument("--run", metavar="RUN_DIR", help="a run's outputs (metrics.json, trajectory.csv) to compare")
     a.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
     a.add_argument("--ci", action="store_true", help="apply the scenario's ci: block")
     a.set_defaults(func=cmd_analyze)
-    rp = sub.add_parser("report", help="combine run directories into one HTML or Markdown page")
+    rp = sub.add_parser("report", parents=[common], help="combine run directories into one HTML or Markdown page")
     rp.add_argument("dirs", nargs="+", metavar="RUN_DIR", help="run directories (each with metrics.json), one row each")
     rp.add_argument(
         "--out", default="report.html", help="the page to write: .html (self-contained) or .md (default report.html)"
     )
     rp.set_defaults(func=cmd_report)
-    sw = sub.add_parser("sweep", help="run a scenario over a grid and random draws of its keys, into one table")
+    sw = sub.add_parser(
+        "sweep", parents=[common], help="run a scenario over a grid and random draws of its keys, into one table"
+    )
     sw.add_argument("sweep", help="the sweep file (YAML)")
     sw.add_argument("--out", help="output directory (default runs/NAME); a rerun resumes there")
     sw.add_argument("--executor", choices=("local", "ray"), default="local", help="process pool (default) or Ray")
@@ -282,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-batch", action="store_true", help="run kinematic runs singly, not batched")
     sw.add_argument("--max-runs", type=int, metavar="N", help="stop after the tasks holding N runs (resume later)")
     sw.set_defaults(func=cmd_sweep)
-    sub.add_parser("bench", help="timed cases beside their floors (tfservo bench -h)")
+    sub.add_parser("bench", parents=[common], help="timed cases beside their floors (tfservo bench -h)")
     return p
 
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from . import interfaces
 from .camera import Measurement, to_units
@@ -50,7 +50,13 @@ _NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    #: strict like tfservo.scenario's sections: no booleans or text as numbers, no NaN/inf; lists read as tuples
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _tuples(cls, v: Any) -> Any:
+        return tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else v
 
 
 class Occluder(_Strict):

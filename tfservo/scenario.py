@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 import typing
 from collections.abc import Sequence
 from pathlib import Path
@@ -29,10 +30,19 @@ from pydantic import (
     model_validator,
 )
 
-from . import bounds, expr
+from . import bounds, expr, yamlio
 from .faults import Faults
 from .registry import REGISTRY
 from .worlds.physics import PhysicsParams
+
+#: Input limits (the values explain themselves in their error messages)
+MAX_NAME_CHARS = 64  #: a run's name (it names a directory)
+MAX_IMAGE_PX = 4096  #: camera.width and camera.height
+MAX_EPSILON = 100.0  #: controller.epsilon (m)
+MAX_ETA = 1e6  #: controller.eta
+MAX_GAIN = 1e3  #: entries of controller.K (1/s)
+CSV_BYTES_PER_STEP = 400  #: trajectory.csv per control step, upper estimate (measured ~310 B)
+RRD_BYTES_PER_STEP = 2000  #: recording.rrd per control step besides images, upper estimate (measured ~900 B)
 
 Vec3 = tuple[float, float, float]
 PosFloat = Annotated[float, Field(gt=0)]
@@ -43,7 +53,25 @@ class ScenarioError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Strict fields: no coercion (``true`` is not a number, ``"3"`` not a number nor ``"yes"`` a boolean, ``480.0``
+    not an integer), no NaN or infinity; lists are read as the tuples the fields are."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _plain(cls, v: Any) -> Any:
+        return plain_value(v)
+
+
+def plain_value(v: Any) -> Any:
+    """Lists as tuples (strict tuple fields take tuples) and numpy scalars as Python numbers, inside lists and
+    tuples at any depth (not inside mappings: each section's model reads its own)."""
+    if isinstance(v, list | tuple):
+        return tuple(plain_value(x) for x in v)
+    if type(v).__module__ == "numpy" and hasattr(v, "item") and getattr(v, "ndim", None) == 0:
+        return v.item()
+    return v
 
 
 class Robot(_Strict):
@@ -202,6 +230,13 @@ class Camera(_Strict):
     #: black background; ``full`` also the textured floor (for detector studies; ~8x the render time in software GL)
     scene: Literal["minimal", "full"] = "minimal"
 
+    @field_validator("width", "height")
+    @classmethod
+    def _image_size(cls, v: int) -> int:
+        if v > MAX_IMAGE_PX:
+            raise ValueError(f"at most {MAX_IMAGE_PX} px (an off-screen frame buffer of {MAX_IMAGE_PX}^2 is 64 MB)")
+        return v
+
 
 class Model(_Strict):
     """The estimator's own copy of the geometry; unset fields take the world's values."""
@@ -290,10 +325,38 @@ class Controller(_Strict):
     def _k_shape(cls, v: Any) -> Any:
         from .control import gain_matrix  # the one Hurwitz check
 
+        flat = (
+            [x for row in v for x in (row if isinstance(row, list | tuple) else [row])]
+            if isinstance(v, list | tuple)
+            else []
+        )
+        if any(isinstance(x, bool) or not isinstance(x, int | float) for x in flat):
+            raise ValueError(f"must be numbers (got {_shown(v)})")
+        if any(math.isfinite(x) and abs(x) > MAX_GAIN for x in flat):
+            raise ValueError(
+                f"entries at most {MAX_GAIN:g} 1/s in size (eq. 12: 1 km/s commanded at ||z|| = 1; got {_shown(v)})"
+            )
         try:
             gain_matrix(v)
         except (TypeError, ValueError) as e:
             raise ValueError(str(e).removeprefix("K ")) from None
+        return v
+
+    @field_validator("epsilon")
+    @classmethod
+    def _epsilon_size(cls, v: float) -> float:
+        if v > MAX_EPSILON:
+            raise ValueError(
+                f"at most {MAX_EPSILON:g}: f(alpha) of eq. (10) swings the robot +-epsilon m along i_r and "
+                "epsilon^2 eta / 4 m sideways, far beyond any view of the target"
+            )
+        return v
+
+    @field_validator("eta")
+    @classmethod
+    def _eta_size(cls, v: float) -> float:
+        if v > MAX_ETA:
+            raise ValueError(f"at most {MAX_ETA:g} (sigma_min of C_bar(alpha) falls as 1/eta, eq. 10)")
         return v
 
     @model_validator(mode="after")
@@ -301,6 +364,18 @@ class Controller(_Strict):
         if self.kind == "tf" and self.params:
             raise ValueError("params: the tf controller takes no params (use its own keys)")
         return self
+
+
+class Limits(_Strict):
+    """Section ``limits:``: how long and how large a run may be, checked before it starts (a scenario raises them
+    explicitly for a long run). ``duration: 1e9`` would otherwise start 3e10 steps."""
+
+    #: control steps, ceil(duration x controller.rate_hz); 1e6 is 9.3 h at 30 Hz (~220 MB of trajectory in memory)
+    max_steps: Annotated[int, Field(ge=1)] = 1_000_000
+    #: estimated size of the outputs (MB, :func:`estimated_output_bytes`): trajectory.csv and recording.rrd; above
+    #: the max_steps default's 2.4 GB estimate (1.2 GB measured), so it binds on long recorded image streams
+    max_output_mb: PosFloat = 4000.0
+    max_segments: Annotated[int, Field(ge=1)] = 1000  #: motion segments (a longer c_r(t): ``kind: csv``)
 
 
 class Recording(_Strict):
@@ -363,7 +438,8 @@ class Scenario(_Strict):
     """A scenario file, validated: frozen, with every default filled in. Build one with :func:`load` (or
     :func:`tfservo.load_scenario`); :meth:`to_yaml` writes it back. Units: m, rad, s unless a key says otherwise."""
 
-    name: Annotated[str, Field(pattern=r"^[a-z0-9_]+$")]  #: the run's name (``runs/<name>``): ``[a-z0-9_]+``
+    #: the run's name (``runs/<name>``): ``[a-z0-9_]+``, at most 64 characters
+    name: Annotated[str, Field(pattern=r"^[a-z0-9_]+$", max_length=MAX_NAME_CHARS)]
     description: str = ""  #: free text
     backend: str = "kinematic"  #: ``kinematic`` | ``mujoco`` | a registered world kind
     duration: PosFloat = 90.0  #: simulated time (s)
@@ -376,6 +452,7 @@ class Scenario(_Strict):
     physics: PhysicsParams = PhysicsParams()  #: MuJoCo backend only (tfservo/worlds/physics.py)
     faults: Faults = Faults()  #: injected faults and the lost-target policy (tfservo/faults.py)
     recording: Recording = Recording()  #: the optional outputs
+    limits: Limits = Limits()  #: run length and output size limits
     expect: Expect = Expect()  #: the checks
     ci: dict[str, Any] | None = None  #: overrides for ``tfservo check --ci`` (same keys as the top level)
     _origin: dict[str, Any] = PrivateAttr(default_factory=dict)  # set by from_dict; not part of the file
@@ -399,6 +476,48 @@ class Scenario(_Strict):
     def _backend(cls, v: str) -> str:
         return _registered("world", v)
 
+    @field_validator("physics", mode="before")
+    @classmethod
+    def _physics(cls, v: Any) -> Any:
+        """A mapping read by PhysicsParams.coerce (positive finite numbers, never text or booleans)."""
+        if isinstance(v, dict):
+            known = {f.name for f in dataclasses.fields(PhysicsParams)}
+            for k in v:
+                if k not in known:
+                    raise ValueError(f"physics.{k}: unknown key")
+        return PhysicsParams.coerce(v) if isinstance(v, dict) or v is None else v
+
+    @field_validator("seed")
+    @classmethod
+    def _seed(cls, v: int) -> int:
+        if not 0 <= v < 2**63:
+            raise ValueError("must be an integer in [0, 2^63)")
+        return v
+
+    @model_validator(mode="after")
+    def _run_length(self) -> Scenario:
+        """The ``limits:`` section against the run's steps, segments and estimated output size."""
+        lim = self.limits
+        steps = math.ceil(self.duration * self.controller.rate_hz)  # finite: both are finite floats
+        if steps > lim.max_steps:
+            raise ValueError(
+                f"duration: {self.duration:g} s at controller.rate_hz {self.controller.rate_hz:g} is {steps:.3g} "
+                f"control steps, over limits.max_steps = {lim.max_steps} (raise it to run longer)"
+            )
+        motion = self.target.motion
+        if isinstance(motion, SegmentsSpec) and len(motion.segments) > lim.max_segments:
+            raise ValueError(
+                f"target.motion: {len(motion.segments)} segments, over limits.max_segments = {lim.max_segments} "
+                "(a long c_r(t) is a kind: csv motion)"
+            )
+        mb = estimated_output_bytes(self) / 1e6
+        if mb > lim.max_output_mb:
+            raise ValueError(
+                f"duration: the outputs would be about {mb:.0f} MB, over limits.max_output_mb = {lim.max_output_mb:g}"
+                " (raise it, or set recording.enabled: false / recording.image_every)"
+            )
+        return self
+
     @model_validator(mode="after")
     def _consistency(self) -> Scenario:
         if self.camera.pan.ks == "auto" and self.estimator.kind != "model_free":
@@ -420,6 +539,20 @@ class Scenario(_Strict):
         """The scenario after defaults and overrides, as YAML (itself a valid scenario file)."""
         data = self.model_dump(mode="json", exclude_none=False)
         return yaml.safe_dump(data, sort_keys=False)
+
+
+def estimated_output_bytes(scn: Scenario) -> float:
+    """A run's outputs, estimated before it starts (bytes): trajectory.csv, and recording.rrd when enabled (its
+    per-step logs, and a JPEG of about a byte for every 4 pixels for every ``image_every``-th rendered frame).
+    Per-step sizes measured on the kinematic Fig. 5 run: CSV 323 B, recording 897 B (the constants are above)."""
+    steps = scn.duration * scn.controller.rate_hz
+    size = steps * CSV_BYTES_PER_STEP
+    if scn.recording.enabled:
+        size += steps * RRD_BYTES_PER_STEP
+        if scn.backend == "mujoco" and scn.camera.sensor != "projection":
+            frames = scn.duration * scn.camera.rate_hz / scn.recording.image_every
+            size += frames * scn.camera.width * scn.camera.height / 4
+    return size
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:
@@ -452,8 +585,42 @@ def _one_line(e: ValidationError) -> str:
         msg = "unknown key"
     if err["type"] == "unexpected_keyword_argument":
         msg = "unknown key"
+    if err["type"] in _TYPE_ERRORS:
+        msg += f" (got {_shown(err.get('input'))})"
     more = f" (and {len(e.errors()) - 1} more)" if len(e.errors()) > 1 else ""
-    return f"{_format_loc(err['loc'])}: {msg}{more}"
+    loc = _format_loc(err["loc"])
+    if not err["loc"] or msg.startswith(f"{loc}."):  # the message names its field already
+        return f"{msg}{more}"
+    return f"{loc}: {msg}{more}"
+
+
+#: pydantic error types whose message gains the value that was given
+_TYPE_ERRORS = {
+    "int_type",
+    "int_from_float",
+    "float_type",
+    "bool_type",
+    "string_type",
+    "finite_number",
+    "tuple_type",
+    "dict_type",
+    "model_type",
+    "literal_error",
+    "greater_than",
+    "greater_than_equal",
+    "less_than",
+    "less_than_equal",
+}
+
+
+def _shown(v: Any) -> str:
+    """A value as YAML spells it, one line, at most 40 characters."""
+    if isinstance(v, bool) or v is None:
+        return {True: "true", False: "false", None: "null"}[v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return ".nan" if v != v else (".inf" if v > 0 else "-.inf")
+    text = repr(v) if isinstance(v, str) else json.dumps(v, default=str)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
@@ -545,9 +712,9 @@ def parse_override(item: str) -> tuple[str, Any]:
     if not key or any(not p for p in key.split(".")):
         raise ScenarioError(f"--set {item}: bad key")
     try:
-        value = yaml.safe_load(raw)
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"--set {key}: value is not valid YAML ({e.__class__.__name__})") from None
+        value = yamlio.loads(raw, source=f"--set {key}")
+    except yamlio.YamlInputError as e:
+        raise ScenarioError(f"{e} (the value)") from None
     return key, _typed(key, value, raw)
 
 
@@ -563,18 +730,13 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def load_raw(path: Path) -> dict[str, Any]:
-    """The YAML mapping of a scenario file (ScenarioError if unreadable or not a mapping)."""
+    """The YAML mapping of a scenario file, read within :data:`tfservo.yamlio.DEFAULT_LIMITS` (size, depth,
+    aliases, duplicate keys); ScenarioError if unreadable, over a limit, not YAML or not a mapping."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as e:
-        raise ScenarioError(f"{path}: cannot read ({e.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise ScenarioError(f"{path}:{where} not valid YAML") from None
+        data = yamlio.load_file(path)
+    except yamlio.YamlInputError as e:
+        raise ScenarioError(str(e)) from None
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: a scenario is a YAML mapping")
     return data

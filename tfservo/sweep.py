@@ -45,6 +45,8 @@ import os
 import re
 import sys
 import time
+import types
+import typing
 import zlib
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -53,10 +55,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from . import scenario as scenario_mod
+from . import yamlio
 from .scenario import Scenario, ScenarioError
 from .simulation import json_default
 
@@ -86,7 +98,54 @@ class ExecutorUnavailable(SweepError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """No NaN/inf, and no coercion of booleans or text into numbers (``n: true``, ``low: "0.1"`` are errors)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _not_coerced(cls, v: Any, info: ValidationInfo) -> Any:
+        ann = cls.model_fields[info.field_name].annotation if info.field_name else None
+        _check_not_coerced(v, ann)
+        return v
+
+
+def _leaf_types(ann: Any) -> set[Any]:
+    """The plain types an annotation admits (through Union, Optional, Annotated, Literal); Any admits anything."""
+    origin = typing.get_origin(ann)
+    if ann is Any or ann is None:
+        return {Any}
+    if origin is Annotated:
+        return _leaf_types(typing.get_args(ann)[0])
+    if origin is Literal:
+        return {type(a) for a in typing.get_args(ann)}
+    if origin in (typing.Union, types.UnionType):
+        return set().union(*(_leaf_types(a) for a in typing.get_args(ann)))
+    return {origin or ann}
+
+
+def _check_not_coerced(v: Any, ann: Any) -> None:
+    """ValueError when ``v`` is a boolean or text where ``ann`` wants a number (pydantic's lax mode would coerce)."""
+    leaves = _leaf_types(ann)
+    if Any in leaves:
+        return
+    if isinstance(v, bool) and bool not in leaves and leaves & {int, float}:
+        raise ValueError(f"must be a number, not {str(v).lower()}")
+    if isinstance(v, str) and str not in leaves and leaves & {int, float}:
+        raise ValueError(f"must be a number, not the text {v[:40]!r}")
+    if isinstance(v, list) and list in leaves:
+        items = [typing.get_args(a)[0] for a in _union_args(ann) if typing.get_origin(a) is list]
+        for x in v:
+            for item in items:
+                _check_not_coerced(x, item)
+
+
+def _union_args(ann: Any) -> list[Any]:
+    if typing.get_origin(ann) is Annotated:
+        return _union_args(typing.get_args(ann)[0])
+    if typing.get_origin(ann) in (typing.Union, types.UnionType):
+        return [x for a in typing.get_args(ann) for x in _union_args(a)]
+    return [ann]
 
 
 #: A scalar or a vector (one value per component of the field)
@@ -301,6 +360,19 @@ class SweepSpec(_Strict):
                 raise ValueError(f"plot.x: {key!r} is not an axis key")
         return self
 
+    @model_validator(mode="after")
+    def _run_count(self) -> SweepSpec:
+        n = self.repetitions
+        for a in self.axes:
+            n *= len(a.values) if isinstance(a, GridAxis) else a.n
+        if n > MAX_RUNS:
+            raise ValueError(f"axes: {n:.3g} runs (the product of the axes times repetitions), over {MAX_RUNS}")
+        return self
+
+
+#: runs in one sweep at most (its table and plan are held in memory)
+MAX_RUNS = 1_000_000
+
 
 def _check_key(key: str, where: str) -> None:
     """A dotted scenario key: a typed field, or a name inside a ``params:`` mapping."""
@@ -384,12 +456,9 @@ def load_sweep(path: Path | str, *, ci: bool = False) -> Sweep:
     """Read and validate a sweep file (``ci``: merge its ``ci:`` block); :class:`SweepError` on bad input."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as e:
-        raise SweepError(f"{path}: cannot read ({e.strerror})") from None
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        raise SweepError(f"{path}:{f' line {mark.line + 1}' if mark else ''} not valid YAML") from None
+        data = yamlio.load_file(path)  # size, depth, alias and duplicate-key limits (tfservo.yamlio)
+    except yamlio.YamlInputError as e:
+        raise SweepError(str(e)) from None
     return sweep_from_dict(data, base_dir=path.parent, ci=ci, source=str(path))
 
 
