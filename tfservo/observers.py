@@ -28,6 +28,7 @@ from .interfaces import OracleEstimator
 from .trajectory import COLUMNS, csv_header, format_rows
 
 if TYPE_CHECKING:
+    from .calibration import Calibration
     from .record import Recorder
     from .simulation import Result, Simulation, Step
 
@@ -190,7 +191,8 @@ class RerunRecorder(BaseObserver):
         self.recorder: Recorder | None = None
 
     def on_start(self, sim: Simulation) -> None:
-        """Open the recording: static scene, blueprint, the scenario text."""
+        """Open the recording: static scene, blueprint, the scenario text, the bounds known before the run, the
+        motion's segment starts; the calibration's result as the first event."""
         from .record import Recorder
 
         scn = sim.scenario
@@ -203,16 +205,21 @@ class RerunRecorder(BaseObserver):
             intr=sim.camera.intr,
             units=sim.camera.units,
             eps_f=th["eps_f"],
-            bound=th.get("bound_ideal") if th.get("bound_ideal") is not None else th.get("eps_bar"),
+            bound=th.get("bound_ideal"),
+            bound_check=_bound_check(sim),
+            duration=scn.duration,
+            segment_starts=[seg.t0 for seg in sim.motion.segments(scn.duration)],
             spawn=self.spawn,
             connect=self.connect,
             image_every=scn.recording.image_every,
         )
+        if sim.calibration is not None:
+            self.recorder.log_event(0.0, "info", calibration_event(sim.calibration))
 
     def on_frame(self, t: float, frame: Measurement) -> None:
         """The image, detected and predicted points."""
         if self.recorder is not None:
-            self.recorder.log_camera(t, frame.image, frame.px, frame.true_px, frame.valid)
+            self.recorder.log_camera(t, frame.image, frame.px, frame.true_px, frame.valid)  # true_px: None if unknown
 
     def on_step(self, step: Step) -> None:
         """Poses, paths and time series (batched by the recorder)."""
@@ -228,3 +235,29 @@ class RerunRecorder(BaseObserver):
         """The metrics document; finish the file (rename from ``.rrd.tmp``)."""
         if self.recorder is not None:
             self.recorder.close(result.metrics)
+
+
+def _bound_check(sim: Simulation) -> tuple[float, float] | None:
+    """(bound [units of ||g||], from t [s]) of the scenario's ``max_norm_g_after`` check, where the bound is known
+    before the run (a number, or an expression of the a-priori theory); None otherwise."""
+    from . import bounds
+
+    spec = sim.scenario.expect.max_norm_g_after
+    if spec is None:
+        return None
+    try:
+        value = bounds.evaluate(spec.le, sim.theory)
+    except (ZeroDivisionError, KeyError, TypeError, ValueError):  # needs what only the run knows (gamma1)
+        return None
+    return (value, float(spec.t)) if np.isfinite(value) and value > 0 else None
+
+
+def calibration_event(cal: Calibration) -> str:
+    """The calibration's result in one line: how it was made, its residual, eq. (18)'s ||I - J_hat^-1 J||."""
+    text = (
+        f"calibration ({cal.source}, {cal.samples} displacements x {cal.frames} frames): "
+        f"residual rms {cal.residual_rms:.3g}"
+    )
+    if cal.eq18 is not None:
+        text += f", eq. (18) ‖I − Ĵ⁻¹J‖ = {cal.eq18:.3g}" + (" (< 1: met)" if cal.eq18 < 1 else " (>= 1: NOT met)")
+    return text

@@ -33,6 +33,9 @@ from .scenario import Scenario
 from .sensor import Geometry
 from .trajectory import Trajectory
 
+#: Saturation start / stop events logged per run; a controller that keeps switching gets one line saying so.
+MAX_SATURATION_EVENTS = 20
+
 
 class RunFailed(RuntimeError):
     """The run itself failed (target lost too long, non-finite state); the outputs so far are kept."""
@@ -211,6 +214,11 @@ class Simulation:
         self._lost = False  # the latest frame had fewer than three valid points
         self._out: ControlOutput | None = None  # the latest command
         self._warnings: dict[str, int] = {}
+        # events: the c_r segments still to start (t0 [s], description), saturation and target-loss states
+        self._segments_ahead = [(seg.t0, seg.describe()) for seg in self.motion.segments(self.scenario.duration)]
+        self._saturated = False
+        self._saturation_changes = 0
+        self._lost_since: float | None = None
         self._started = False
         self._oracle = False
         self._t_start = 0.0
@@ -286,6 +294,10 @@ class Simulation:
         self._g_hat = g_hat
         if clk is not None:
             clk.lap("estimation")
+        while self._segments_ahead and self._segments_ahead[0][0] <= t + 1e-9:
+            t0, text = self._segments_ahead.pop(0)
+            if t0 > 0.0:  # the first segment is the scenario's start, no change
+                self.event(t, "info", f"c_r segment from t = {t0:g} s: {text}")
         c_r_ff = self.motion.c_r(t) if self.scenario.controller.feedforward else None
         if policy == "stop" and self._out is not None:  # the platform stops, alpha and z_hat are held
             out = ControlOutput(0.0, 0.0, 0.0, self._out.z_hat, self._out.alpha, False)
@@ -294,8 +306,14 @@ class Simulation:
         self._out = out
         if out.saturated:
             self.saturated_steps += 1
-            if self.saturated_steps == 1:
-                self.event(t, "warn", "velocity saturation active")
+        if out.saturated != self._saturated:
+            self._saturated = out.saturated
+            self._saturation_changes += 1
+            if self._saturation_changes <= MAX_SATURATION_EVENTS:
+                self.event(t, "warn" if out.saturated else "info",
+                           "velocity saturation starts" if out.saturated else "velocity saturation ends")  # fmt: skip
+            elif self._saturation_changes == MAX_SATURATION_EVENTS + 1:
+                self.event(t, "info", "velocity saturation keeps switching: further changes not logged")
         if policy == "stop":
             assert self.on_lost is not None
             v_xi = self.on_lost.search_v_xi  # toward the side the target was last seen
@@ -376,9 +394,13 @@ class Simulation:
             if self.lowpass is not None:
                 s_new = self.lowpass(s_new, t - self._last_frame_t if self._last_frame_t is not None else 0.0)
             self._s_held, self._last_valid_t, self._last_frame_t = s_new, t, t
+            if self._lost_since is not None:
+                self.event(t, "info", f"target found again (3/3 points valid) after {t - self._lost_since:.2f} s")
+                self._lost_since = None
             return meas
         self.lost_frames += 1
-        if self.lost_frames == 1 or (self.lost_frames % 30) == 0:
+        if self._lost_since is None:
+            self._lost_since = t
             self.event(t, "warn", f"target lost ({self._n_valid}/3 points valid)")
         if self._s_held is None:
             raise RunFailed(f"target not fully visible in the first camera frame ({self._n_valid}/3 points)")

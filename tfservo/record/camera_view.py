@@ -1,15 +1,27 @@
 """The camera view of a recording: the camera image and the target points seen in it.
 
 Everything here is in the image space of the Pinhole at ``world/robot/camera/image`` (logged by the scene):
-pixels (u, v), u right, v down, origin at the top-left corner of the image.
+pixels (u, v), u right, v down, origin at the top-left corner of the image. A strip of
+:data:`~tfservo.record.common.CAMERA_MARGIN_PX` rows above the image (v < 0) holds the legend and the
+per-frame readout. Colours, names: :mod:`tfservo.style` (DETECTED, PREDICTED, TRUE_PROJECTION).
 
 Entity layout:
 
-- ``world/robot/camera/image``            the camera image (EncodedImage, JPEG; one in ``image_every`` frames),
-  or for a kinematic run (no rendering) one blank canvas of the image's size
-- ``world/robot/camera/image/centre``     the vertical line u = cx (static)
-- ``world/robot/camera/image/detected``   the detected points L, M, R (the valid ones), labelled
-- ``world/robot/camera/image/predicted``  the points projected from the true pose (the finite ones)
+- ``world/robot/camera/image``            the camera image (EncodedImage, JPEG; one in ``image_every`` frames);
+  none for a kinematic run (no rendering): the drawn image plane below stands for it
+- ``world/robot/camera/image/plane``      the image's border, the centre line u = c_x and the principal point
+  (c_x, c_y) (static)
+- ``world/robot/camera/image/note``       for a kinematic run, a line saying the points are the exact projection
+- ``world/robot/camera/image/legend``     which mark is which (static): ring, dot, cross
+- ``world/robot/camera/image/detected``   rings around the detected points L, M, R (the valid ones), labelled
+  (labels hidden by default: they would cover the rendered markers)
+- ``world/robot/camera/image/predicted``  dots where the estimate ĝ puts L, M, R: u = c_x - f_x phi_s(ĝ, xi)
+  (section IV-A), v = c_y (the model is planar), per control step
+- ``world/robot/camera/image/true``       crosses around the exact projection of the true markers (where known)
+- ``world/robot/camera/image/readout``    per frame: "3/3 valid, detection error 0.08 px" (detected against the
+  true projection, mean over the valid points)
+
+Draw order, bottom to top: image, plane, crosses, rings, dots -- a predicted dot is never hidden under a ring.
 
 Thread rule: every Rerun call is made on the caller's thread. The JPEG worker thread only encodes (a
 module-level function holding no reference to a recorder or stream); the encoded images are sent from the
@@ -27,13 +39,14 @@ from dataclasses import dataclass
 import numpy as np
 import rerun as rr
 
+from .. import style
 from ..sensor import POINT_NAMES, Intrinsics
-from .common import CAMERA_IMAGE, time_index
+from .common import CAMERA_IMAGE, CAMERA_MARGIN_PX, time_index
 
 # Camera images in flight on the encoder thread before a new one waits (bounds memory).
 MAX_PENDING_IMAGES = 6
 # Encoded images sent together in one send_columns call (a call costs ~0.25 ms whatever its length).
-IMAGE_BATCH = 8
+IMAGE_BATCH = 32
 
 
 def encode_jpeg(image: np.ndarray, quality: int) -> bytes:
@@ -53,28 +66,57 @@ def encode_jpeg(image: np.ndarray, quality: int) -> bytes:
     return buf.tobytes()
 
 
+# Overlay marks, in pixels of a 640 px wide image (scaled with the image's width).
+_RING_PX = 9.0  #: radius of a detected point's ring
+_DOT_PX = 3.5  #: radius of a predicted point's dot
+_CROSS_PX = (12.0, 19.0)  #: a true projection's cross: its four arms from / to this distance of the point
+_RING_SEGMENTS = 12
+
+
+def _circle(r: float) -> np.ndarray:
+    """A closed polyline of radius ``r`` [px] around the origin, shape (_RING_SEGMENTS + 1, 2)."""
+    a = np.linspace(0.0, 2.0 * np.pi, _RING_SEGMENTS + 1)
+    return r * np.stack([np.cos(a), np.sin(a)], -1)
+
+
+def _cross(r_in: float, r_out: float) -> np.ndarray:
+    """The four arms (right, left, down, up) of a cross with a hole of radius ``r_in``, shape (4, 2, 2) [px]."""
+    d = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    return np.stack([r_in * d, r_out * d], 1)
+
+
 @dataclass(frozen=True, eq=False)
 class CameraFrame:
-    """The points of one camera frame at sim time ``t`` [s]: ``detected`` and ``predicted`` pixels (u, v) of
-    L, M, R, shape (3, 2) (NaN where absent), ``valid`` (3,) bool for the detections."""
+    """The points of one camera frame at sim time ``t`` [s]: ``detected`` and ``true`` (the exact projection of
+    the true markers) pixels (u, v) of L, M, R, shape (3, 2) (NaN where absent), ``valid`` (3,) bool for the
+    detections."""
 
     t: float
     detected: np.ndarray
-    predicted: np.ndarray
+    true: np.ndarray
     valid: np.ndarray
 
     @classmethod
-    def of(
-        cls, t: float, detected_px: np.ndarray | None, predicted_px: np.ndarray | None, valid: np.ndarray
-    ) -> CameraFrame:
+    def of(cls, t: float, detected_px: np.ndarray | None, true_px: np.ndarray | None, valid: np.ndarray) -> CameraFrame:
         """A frame from ``Recorder.log_camera``'s arguments (copied; None pixels become NaN)."""
         nan = np.full((3, 2), np.nan)
         return cls(
             float(t),
             nan if detected_px is None else np.array(detected_px, dtype=float).reshape(3, 2),
-            nan if predicted_px is None else np.array(predicted_px, dtype=float).reshape(3, 2),
+            nan if true_px is None else np.array(true_px, dtype=float).reshape(3, 2),
             np.array(valid, dtype=bool).reshape(3),
         )
+
+    def readout(self) -> str:
+        """'3/3 valid, detection error 0.08 px': the valid points, and the mean distance of the valid detections
+        to the true projection where it is known."""
+        ok = self.valid & np.isfinite(self.detected).all(-1)
+        text = f"{int(ok.sum())}/3 valid"
+        both = ok & np.isfinite(self.true).all(-1)
+        if both.any():
+            err = float(np.linalg.norm(self.detected[both] - self.true[both], axis=-1).mean())
+            text += f", detection error {err:.2f} px"
+        return text
 
 
 class CameraView:
@@ -88,28 +130,87 @@ class CameraView:
         self._rec, self._intr = rec, intr
         self._image_every, self._jpeg_quality = int(image_every), int(jpeg_quality)
         self._n_calls = 0
-        self._canvas_logged = False
+        self._note_logged = False
         self._pool: ThreadPoolExecutor | None = None
         self._pending: deque[tuple[float, Future[bytes]]] = deque()  # (sim time [s], JPEG bytes being encoded)
         self._encoded: list[tuple[float, bytes]] = []  # encoded, in time order, not sent yet
+        k = intr.width / 640.0
+        self._ring, self._dot = _circle(_RING_PX * k), _DOT_PX * k
+        self._cross = _cross(_CROSS_PX[0] * k, _CROSS_PX[1] * k)
 
     def log_static(self) -> None:
-        """The image's centre line u = cx (static)."""
-        intr = self._intr
-        self._rec.log(
-            f"{CAMERA_IMAGE}/centre",
+        """The drawn image plane (border, centre line u = c_x, principal point), the legend, the marks' styles."""
+        intr, rec = self._intr, self._rec
+        w, h, cx, cy = float(intr.width), float(intr.height), float(intr.cx), float(intr.cy)
+        pp = 0.5 * self._cross[0, 1, 0]  # the principal point's cross: half a true-projection cross
+        rec.log(
+            f"{CAMERA_IMAGE}/plane",
             rr.LineStrips2D(
-                [[[intr.cx, 0.0], [intr.cx, intr.height]]],
-                colors=[[120, 120, 120]],
+                [
+                    [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h], [0.0, 0.0]],
+                    [[cx, 0.0], [cx, h]],
+                    [[cx - pp, cy], [cx + pp, cy]],
+                ],
+                colors=[[128, 128, 128]],
                 radii=0.75,
+                labels=["image border", "u = c_x", "principal point (c_x, c_y)"],
+                show_labels=False,
                 draw_order=5.0,
             ),
+            static=True,
+        )
+        # The legend, in the strip above the image: one mark of each kind, its name beside it.
+        y = -0.75 * CAMERA_MARGIN_PX
+        xs = np.array([0.04, 0.36, 0.7]) * w
+        det_c, pred_c, true_c = style.DETECTED.rgb, style.PREDICTED.rgb, style.TRUE_PROJECTION.rgb
+        rec.log(
+            f"{CAMERA_IMAGE}/legend/marks",
+            rr.LineStrips2D(
+                [self._ring + [xs[0], y], *(self._cross + [xs[2], y])],
+                colors=[det_c] + [true_c] * 4,
+                radii=1.0,
+                draw_order=30.0,
+            ),
+            static=True,
+        )
+        rec.log(
+            f"{CAMERA_IMAGE}/legend/names",
+            rr.Points2D(
+                [[xs[0], y], [xs[1], y], [xs[2], y]],
+                colors=[det_c, pred_c, true_c],
+                radii=[0.01, self._dot, 0.01],
+                labels=[style.DETECTED.label, style.PREDICTED.label, style.TRUE_PROJECTION.label],
+                show_labels=True,
+                draw_order=31.0,
+            ),
+            static=True,
+        )
+        # The marks' fixed styles (the per-frame columns carry positions, and labels for the rings).
+        rec.log(
+            f"{CAMERA_IMAGE}/detected",
+            rr.LineStrips2D.from_fields(colors=[det_c], radii=1.2, show_labels=False, draw_order=20.0),
+            static=True,
+        )
+        rec.log(
+            f"{CAMERA_IMAGE}/true",
+            rr.LineStrips2D.from_fields(colors=[true_c], radii=1.0, draw_order=15.0),
+            static=True,
+        )
+        rec.log(
+            f"{CAMERA_IMAGE}/predicted",
+            rr.Points2D.from_fields(colors=[pred_c], radii=self._dot, draw_order=40.0),
+            static=True,
+        )
+        rec.log(
+            f"{CAMERA_IMAGE}/readout",
+            rr.Points2D.from_fields(colors=[[128, 128, 128]], radii=0.01, show_labels=True, draw_order=31.0),
             static=True,
         )
 
     def log_image(self, t: float, image: np.ndarray | None) -> None:
         """The image of one frame at ``t`` [s], HxWx3 uint8 RGB, decimated by ``image_every``; for None (a
-        kinematic run) a blank canvas, once. Each new image first sends the encodings finished by then."""
+        kinematic run) a note, once, that the drawn image plane stands for the image. Each new image first sends
+        the encodings finished by then."""
         call = self._n_calls
         self._n_calls += 1
         if image is not None:
@@ -118,34 +219,65 @@ class CameraView:
                 # rendered camera's) is taken as it is, anything else copied
                 own = isinstance(image, np.ndarray) and image.flags.owndata and not image.flags.writeable
                 self._submit(float(t), image if own and image.dtype == np.uint8 else np.array(image, np.uint8))
-        elif not self._canvas_logged:
-            self._canvas_logged = True
-            canvas = np.full((self._intr.height, self._intr.width, 3), 40, dtype=np.uint8)
-            self._submit(float(t), canvas)
+        elif not self._note_logged:
+            self._note_logged = True
+            intr = self._intr
+            self._rec.log(
+                f"{CAMERA_IMAGE}/note",
+                rr.Points2D(
+                    [[0.5 * intr.width, 0.92 * intr.height]],
+                    colors=[[128, 128, 128]],
+                    radii=0.01,
+                    labels=["no rendering (kinematic run): the marks are the exact projection φ (section V)"],
+                    show_labels=True,
+                ),
+                static=True,
+            )
 
     def log_points(self, frames: Sequence[CameraFrame]) -> None:
-        """Detected (valid and finite) and predicted (finite) points of a batch of frames, one row per frame."""
+        """Rings at the detected (valid and finite) points, crosses at the true projections (finite), and the
+        readout, of a batch of frames, one row per frame."""
         if not frames:
             return
-        t = np.array([f.t for f in frames])
+        idx = time_index([f.t for f in frames])
         valid = np.stack([f.valid for f in frames])
         det = np.stack([f.detected for f in frames])
-        pred = np.stack([f.predicted for f in frames])
+        true = np.stack([f.true for f in frames])
         ok = valid & np.isfinite(det).all(-1)
-        idx = time_index(t)
         labels = np.broadcast_to(np.array(POINT_NAMES), ok.shape)
         self._rec.send_columns(
             f"{CAMERA_IMAGE}/detected",
             indexes=idx,
-            columns=rr.Points2D.columns(
-                positions=det[ok], labels=labels[ok], radii=np.full(int(ok.sum()), 9.0)
-            ).partition(ok.sum(1)),
+            columns=rr.LineStrips2D.columns(strips=det[ok][:, None, :] + self._ring[None], labels=labels[ok]).partition(
+                ok.sum(1)
+            ),
         )
-        fin = np.isfinite(pred).all(-1)
+        fin = np.isfinite(true).all(-1)
+        arms = (true[fin][:, None, None, :] + self._cross[None]).reshape(-1, 2, 2)
+        self._rec.send_columns(
+            f"{CAMERA_IMAGE}/true",
+            indexes=idx,
+            columns=rr.LineStrips2D.columns(strips=arms).partition(4 * fin.sum(1)),
+        )
+        y = -0.3 * CAMERA_MARGIN_PX
+        n = len(frames)
+        self._rec.send_columns(
+            f"{CAMERA_IMAGE}/readout",
+            indexes=idx,
+            columns=rr.Points2D.columns(
+                positions=np.tile([[0.5 * self._intr.width, y]], (n, 1)), labels=[f.readout() for f in frames]
+            ),
+        )
+
+    def log_predicted(self, t: np.ndarray, px: np.ndarray) -> None:
+        """Dots where the estimate puts L, M, R at sim times ``t`` (n,) [s]: pixels ``px`` (n, 3, 2), NaN where a
+        point is behind the camera."""
+        px = np.asarray(px, dtype=float).reshape(-1, 3, 2)
+        fin = np.isfinite(px).all(-1)
         self._rec.send_columns(
             f"{CAMERA_IMAGE}/predicted",
-            indexes=idx,
-            columns=rr.Points2D.columns(positions=pred[fin], radii=np.full(int(fin.sum()), 4.5)).partition(fin.sum(1)),
+            indexes=time_index(t),
+            columns=rr.Points2D.columns(positions=px[fin]).partition(fin.sum(1)),
         )
 
     def drain(self) -> None:

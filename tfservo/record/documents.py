@@ -4,12 +4,15 @@ Entity layout:
 
 - ``docs/scenario``  Markdown: the scenario's name, signal units, eps_f and bound, its YAML (static, at the start)
 - ``docs/metrics``   Markdown: the run's metrics and checks (static, at the end), or a line saying the run stopped
-- ``events``         TextLog on ``sim_time`` [s]: target lost, saturation, calibration, errors
+- ``checks``         TextLog at the end of the run: one line per check, coloured by its level (pass INFO green,
+  FAIL ERROR red, not evaluated WARN yellow; :data:`STATUS_LEVELS`)
+- ``events``         TextLog on ``sim_time`` [s]: what happened -- calibration result, c_r segment changes,
+  saturation start / stop, target lost / found, simulator warnings, errors, and the final verdict
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -21,44 +24,129 @@ _LEVELS = {"trace": "TRACE", "debug": "DEBUG", "info": "INFO", "warn": "WARN", "
            "error": "ERROR", "critical": "CRITICAL"}  # fmt: skip
 
 
-def _short(v: object) -> str:
-    """A compact one-line rendering of a metrics value (floats to 6 digits, nested values inline)."""
-    if isinstance(v, bool) or v is None:
-        return str(v)
+#: How each check status reads in the Metrics document. Rerun 0.41's Markdown has no colours (and its fonts no
+#: colour emoji): the colours are in the ``checks`` log (:data:`STATUS_LEVELS`), the marks here.
+STATUS_MARKS = {"pass": "✔ pass", "fail": "✖ **FAIL**", "not_evaluated": "○ not evaluated"}
+#: The TextLog level of each check status in the ``checks`` log: the viewer colours INFO green, ERROR red and
+#: WARN yellow.
+STATUS_LEVELS = {"pass": "INFO", "fail": "ERROR", "not_evaluated": "WARN"}
+
+
+def check_status(check: Mapping[str, Any]) -> str:
+    """``pass``, ``fail`` or ``not_evaluated``: the check's ``status`` field where it has one, else ``passed``."""
+    status = check.get("status")
+    if status is not None:
+        key = str(status).strip().lower().replace(" ", "_").replace("-", "_")
+        return {"passed": "pass", "failed": "fail", "not_evaluable": "not_evaluated"}.get(key, key)
+    return "pass" if check.get("passed") else "fail"
+
+
+def readable(v: object) -> str:
+    """A metrics value as a person reads it: yes / no, — for None, 4 significant digits, lists as (a, b, c),
+    mappings as ``key: value`` pairs; Markdown table cells escaped."""
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if v is None:
+        return "—"
     if isinstance(v, (float, np.floating)):
-        return f"{float(v):.6g}"
+        f = float(v)
+        return "—" if f != f else f"{f:.4g}"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
     if isinstance(v, Mapping):
-        return "{" + ", ".join(f"{k}: {_short(x)}" for k, x in v.items()) + "}"
+        return "; ".join(f"{k}: {readable(x)}" for k, x in v.items()) or "none"
     if isinstance(v, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_short(x) for x in v) + "]"
+        items = list(v)
+        return "(" + ", ".join(readable(x) for x in items) + ")" if items else "none"
     return str(v).replace("|", "\\|").replace("\n", " ")
 
 
-def metrics_markdown(metrics: Mapping[str, Any]) -> str:
-    """Metrics (metrics.json's keys and values, in its units) as Markdown: scalars in a key/value table,
-    ``checks`` (dicts with name, value, bound, passed) as their own table."""
-    lines = ["# Metrics", "", "| key | value |", "|---|---|"]
-    checks = metrics.get("checks") or []
-    for k, v in metrics.items():
-        if k == "checks":
-            continue
-        lines.append(f"| {k} | {_short(v)} |")
+def _table(header: tuple[str, ...], rows: Sequence[tuple[str, ...]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def check_line(check: Mapping[str, Any]) -> str:
+    """One check as a line: 'pass  final_norm_zhat = 0.0004 <= 0.02' (FAIL, not evaluated likewise)."""
+    st = {"pass": "pass", "fail": "FAIL", "not_evaluated": "not evaluated"}.get(check_status(check), "?")
+    value = readable(check.get("value"))
+    return f"{st:<13}  {check.get('name')} = {value} {check.get('op', '<=')} {readable(check.get('bound'))}"
+
+
+# metrics.json keys shown in their own sections, not in the key/value table
+_OWN_SECTION = ("checks", "segments", "events", "theory", "calibration", "prior")
+
+
+def metrics_markdown(metrics: Mapping[str, Any], *, ids: Mapping[str, str] | None = None) -> str:
+    """Metrics (metrics.json's keys and values, in its units) as Markdown, for the Metrics panel.
+
+    It leads with the checks -- a verdict line (pass / FAIL / not evaluated counts) and a table with a coloured
+    mark per check (:data:`STATUS_MARKS`, :func:`check_status`) -- then the run's values (:func:`readable`:
+    yes / no, —, 4 digits, no dicts), the motion's segments, the theory known before the run and the
+    calibration. ``ids``: name -> value lines put first (the recording's application and recording ids)."""
+    lines: list[str] = []
+    checks = list(metrics.get("checks") or [])
     if checks:
-        lines += ["", "## Checks", "", "| check | value | bound | passed |", "|---|---|---|---|"]
+        counts = {k: 0 for k in STATUS_MARKS}
         for c in checks:
-            mark = "pass" if c.get("passed") else "FAIL"
-            lines.append(f"| {c.get('name')} | {_short(c.get('value'))} | {_short(c.get('bound'))} | {mark} |")
+            counts[check_status(c)] = counts.get(check_status(c), 0) + 1
+        verdict = "FAIL" if counts["fail"] else "pass"
+        lines += [f"# Checks: {verdict}", ""]
+        lines.append(
+            f"{counts['pass']} pass, {counts['fail']} FAIL, {counts['not_evaluated']} not evaluated"
+            + ("" if metrics.get("error") is None else f"; the run failed: {readable(metrics['error'])}")
+        )
+        lines.append("")
+        rows = []
+        for c in checks:
+            st = check_status(c)
+            value = readable(c.get("value")) if st != "not_evaluated" or c.get("value") is not None else "—"
+            rows.append(
+                (
+                    STATUS_MARKS.get(st, st),
+                    f"`{c.get('name')}`",
+                    value,
+                    str(c.get("op", "<=")),
+                    readable(c.get("bound")),
+                )
+            )
+        lines += _table(("", "check", "value", "", "bound"), rows)
+        lines.append("")
+    else:
+        lines += ["# Checks: none", "", "The scenario has no `expect:` block.", ""]
+    if ids:
+        lines += [f"{k}: `{v}`  " for k, v in ids.items()]
+        lines.append("")
+    lines += ["## Run", ""]
+    lines += _table(("key", "value"), [(k, readable(v)) for k, v in metrics.items() if k not in _OWN_SECTION])
+    segs = metrics.get("segments") or []
+    if segs:
+        lines += ["", "## Segments of c_r", ""]
+        lines += _table(
+            ("t0 [s]", "t1 [s]", "c_r", "max ‖g‖", "max ‖g‖ after settle"),
+            [
+                (
+                    readable(s.get("t0")),
+                    readable(s.get("t1")),
+                    readable(s.get("label") or s.get("c_r")),
+                    readable(s.get("max_norm_g")),
+                    readable(s.get("max_norm_g_after_settle")),
+                )
+                for s in segs
+            ],
+        )
+    for key, title in (("theory", "Theory (before the run)"), ("calibration", "Calibration")):
+        sub = metrics.get(key)
+        if isinstance(sub, Mapping) and sub:
+            lines += ["", f"## {title}", ""]
+            lines += _table(("key", "value"), [(k, readable(v)) for k, v in sub.items() if not isinstance(v, Mapping)])
     return "\n".join(lines) + "\n"
 
 
-def scenario_markdown(name: str, text: str, *, units: str, eps_f: float, bound: float | None) -> str:
-    """The scenario document: ``name``, the signal ``units``, eps_f and the bound (units of ||g||; None: left
-    out), the scenario's YAML ``text``."""
-    return (
-        f"# Scenario `{name}`\n\nsignal units: {units}; ε_f = {eps_f:.4g}"
-        + (f"; bound_ideal = ε_f + ‖c_r‖max ∫‖e^(Ks)‖ds = {bound:.4g}" if bound is not None else "")
-        + f"\n\n```yaml\n{text.rstrip()}\n```\n"
-    )
+def scenario_markdown(name: str, text: str, *, units: str, values: Mapping[str, float]) -> str:
+    """The scenario document: ``name``, the signal ``units``, the values known before the run (``values``: the
+    bounds' names as in the norm plot -> value, units of ||g||), the scenario's YAML ``text``."""
+    known = "".join(f"- {k} = {readable(v)}\n" for k, v in values.items())
+    return f"# Scenario `{name}`\n\nsignal units: {units}\n\n{known}\n```yaml\n{text.rstrip()}\n```\n"
 
 
 class Documents:
@@ -67,13 +155,26 @@ class Documents:
     def __init__(self, rec: rr.RecordingStream) -> None:
         self._rec = rec
 
-    def log_scenario(self, name: str, text: str, *, units: str, eps_f: float, bound: float | None) -> None:
+    def log_scenario(self, name: str, text: str, *, units: str, values: Mapping[str, float]) -> None:
         """The scenario document (static), see ``scenario_markdown``."""
-        self._markdown("docs/scenario", scenario_markdown(name, text, units=units, eps_f=eps_f, bound=bound))
+        self._markdown("docs/scenario", scenario_markdown(name, text, units=units, values=values))
 
-    def log_metrics(self, metrics: Mapping[str, Any]) -> None:
+    def log_metrics(self, metrics: Mapping[str, Any], ids: Mapping[str, str] | None = None) -> None:
         """The metrics document (static), as made by ``metrics_markdown``."""
-        self._markdown("docs/metrics", metrics_markdown(metrics))
+        self._markdown("docs/metrics", metrics_markdown(metrics, ids=ids))
+
+    def log_checks(self, t: float, checks: list[Mapping[str, Any]]) -> None:
+        """The ``checks`` log at ``t`` [s]: one coloured line per check (:func:`check_line`)."""
+        if not checks:
+            return
+        st = [check_status(c) for c in checks]
+        self._rec.send_columns(
+            "checks",
+            indexes=time_index([float(t)] * len(checks)),
+            columns=rr.TextLog.columns(
+                text=[check_line(c) for c in checks], level=[STATUS_LEVELS.get(x, "WARN") for x in st]
+            ),
+        )
 
     def log_stopped(self, reason: str) -> None:
         """In place of the metrics: a document saying the run stopped (``reason``, e.g. "interrupted")."""

@@ -16,7 +16,8 @@ Thread rule: every Rerun call is made on the caller's thread; the JPEG worker on
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+import uuid
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -25,18 +26,34 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from .. import se2
-from ..sensor import Geometry, Intrinsics
+from .. import se2, style
+from ..sensor import Geometry, Intrinsics, phi_s, points_in_camera
 from .blueprint import default_blueprint
 from .camera_view import CameraFrame, CameraView
-from .common import StepRows, row_values
-from .documents import Documents
+from .common import StepRows, application_id, row_values
+from .documents import Documents, check_status
 from .scene import Scene
-from .timeseries import TimeSeries
+from .timeseries import BOUND_CHECK, BOUND_IDEAL, BoundLine, TimeSeries
 
-# Rows buffered before a column batch is sent (file only / live viewer attached).
-_BATCH_FILE = 1024
+# Rows buffered before a column batch is sent (file only / live viewer attached). A file gets one chunk per
+# entity for runs up to 4096 steps (a 90 s run at 30 Hz is 2700): `rerun rrd optimize` finds little to merge.
+_BATCH_FILE = 4096
+# The norm plot's y range: 0 to this many times the largest bound known before the run.
+_NORM_HEADROOM = 1.6
 _BATCH_LIVE = 15
+
+
+def verdict(metrics: Mapping[str, Any]) -> tuple[str, str]:
+    """The final line of the Events log, (level, text): the run's error, or the checks' counts and verdict."""
+    if metrics.get("error"):
+        return "error", f"run failed: {metrics['error']}"
+    checks = list(metrics.get("checks") or [])
+    if not checks:
+        return "info", "run finished (no checks)"
+    st = [check_status(c) for c in checks]
+    n_fail, n_ne = st.count("fail"), st.count("not_evaluated")
+    text = f"run finished: {st.count('pass')} pass, {n_fail} FAIL, {n_ne} not evaluated"
+    return ("warn" if n_fail else "info"), text + (" -- checks FAIL" if n_fail else " -- checks pass")
 
 
 @dataclass(frozen=True)
@@ -58,7 +75,13 @@ class Recorder:
     ``image_every``: log one camera image in this many ``log_camera`` calls (points are logged every call).
     ``camera_height`` [m]: height of the camera and target points in the 3D drawing (the model is planar).
     ``look_at`` (x, y) [m]: the world point the 3D view opens on (default: half way from F_r(0) to target).
-    ``batch_rows``: steps buffered per column batch (default 1024 to a file, 15 with a live viewer).
+    ``batch_rows``: steps buffered per column batch (default 4096 to a file, 15 with a live viewer).
+
+    The recording's application id is ``tfservo-<scenario_name>`` (:func:`~tfservo.record.common.application_id`),
+    its recording id ``recording_id`` (default: a new random one per run). ``eps_f``, ``bound`` (the a-priori
+    bound_ideal, None: unknown) and ``bound_check`` ((value, from t [s]) of the scenario's ``max_norm_g_after``
+    check, None: none) are drawn dashed in the norm plot (units of ||g||) up to ``duration`` [s];
+    ``segment_starts`` [s]: where the motion's c_r segments start (markers on the norm plot's time axis).
     """
 
     def __init__(
@@ -79,6 +102,10 @@ class Recorder:
         jpeg_quality: int = 80,
         batch_rows: int | None = None,
         look_at: tuple[float, float] | None = None,
+        bound_check: tuple[float, float] | None = None,
+        duration: float | None = None,
+        segment_starts: Sequence[float] = (),
+        recording_id: str | None = None,
     ) -> None:
         if image_every < 1:
             raise ValueError(f"image_every must be >= 1, got {image_every}")
@@ -91,17 +118,27 @@ class Recorder:
         self._rows: list[list[float]] = []  # unsent step rows (ROW_KEYS order)
         self._frames: list[CameraFrame] = []  # unsent camera points
         self._parts: _Parts | None = None  # None: disabled, or closed
+        self._geom, self._intr = geom, intr
+        self.application_id = application_id(scenario_name)
+        self.recording_id = recording_id or uuid.uuid4().hex
+        self._t_last = 0.0  # the latest step's sim time [s]
         if not self.enabled:
             return
 
         eps_f_, bound_ = float(eps_f), None if bound is None else float(bound)
-        rec = rr.RecordingStream("tfservo", send_properties=True)
+        bounds = (
+            [] if bound_ is None or not np.isfinite(bound_) else [BoundLine(BOUND_IDEAL, style.BOUND_IDEAL, bound_)]
+        )
+        if bound_check is not None and np.isfinite(bound_check[0]):
+            bounds.append(BoundLine(BOUND_CHECK, style.BOUND_CHECK, float(bound_check[0]), float(bound_check[1])))
+        top = _NORM_HEADROOM * max([eps_f_, *(b.value for b in bounds)])
+        rec = rr.RecordingStream(self.application_id, recording_id=self.recording_id, send_properties=True)
         rec.set_log_time_enabled(False)  # sim_time is the only timeline: deterministic, smaller files
         if look_at is None:  # between the reference (g_or(0) = identity assumed) and the target g_tr^-1
             g_to = se2.inverse(np.asarray(geom.g_tr, dtype=float))
             look_at = (0.5 * float(g_to[0]), 0.5 * float(g_to[1]))
         blueprint = default_blueprint(
-            eps_f=eps_f_, bound=bound_, units=units, width=intr.width, height=intr.height, look_at=look_at
+            norm_range=(0.0, top), units=units, width=intr.width, height=intr.height, look_at=look_at
         )
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if self.tmp_path is not None:
@@ -120,14 +157,22 @@ class Recorder:
             rec=rec,
             scene=Scene(rec, geom, intr, camera_height),
             camera=CameraView(rec, intr, image_every, jpeg_quality),
-            series=TimeSeries(rec, eps_f_, bound_),
+            series=TimeSeries(
+                rec,
+                eps_f_,
+                bounds,
+                duration=float(duration) if duration is not None else 0.0,
+                segment_starts=segment_starts,
+                intr=intr if units == "pixels" else None,
+            ),
             docs=Documents(rec),
         )
         self._parts = parts
         parts.scene.log_static()
         parts.camera.log_static()
         parts.series.log_static()
-        parts.docs.log_scenario(scenario_name, scenario_text, units=units, eps_f=eps_f_, bound=bound_)
+        values = {style.EPS_F.label: eps_f_} | {b.style.label: b.value for b in bounds}
+        parts.docs.log_scenario(scenario_name, scenario_text, units=units, values=values)
 
     # ------------------------------------------------------------------------------------------- per step
     def log_step(self, row: Mapping[str, float]) -> None:
@@ -143,15 +188,16 @@ class Recorder:
         t: float,
         image: np.ndarray | None,
         detected_px: np.ndarray | None,
-        predicted_px: np.ndarray | None,
+        true_px: np.ndarray | None,
         valid: np.ndarray,
     ) -> None:
-        """One camera frame at ``t`` [s]: image HxWx3 uint8 RGB or None (kinematic: a blank canvas is shown),
-        detected and predicted (from the true pose) pixels (u, v) of L, M, R, shape (3, 2), ``valid`` (3,)
-        bool for the detections."""
+        """One camera frame at ``t`` [s]: image HxWx3 uint8 RGB or None (kinematic: the drawn image plane stands
+        for it), detected pixels and the exact projection of the true markers ``true_px`` (None: unknown), (u, v)
+        of L, M, R, shape (3, 2), ``valid`` (3,) bool for the detections. The points the estimate predicts are
+        drawn from the step rows (ĝ, xi)."""
         if self._parts is None:
             return
-        self._frames.append(CameraFrame.of(t, detected_px, predicted_px, valid))
+        self._frames.append(CameraFrame.of(t, detected_px, true_px, valid))
         self._parts.camera.log_image(t, image)
         if len(self._frames) >= self._batch_rows:
             self._flush_camera(self._parts)
@@ -168,8 +214,22 @@ class Recorder:
             return
         rows = StepRows(np.array(self._rows))
         self._rows.clear()
+        self._t_last = float(rows.t[-1])
         parts.scene.log_steps(rows)
         parts.series.log_steps(rows)
+        parts.camera.log_predicted(rows.t, self._predicted_px(rows))
+
+    def _predicted_px(self, rows: StepRows) -> np.ndarray:
+        """Where the estimate ĝ puts L, M, R in the image: u = c_x - f_x phi_s(ĝ, xi) (section IV-A), v = c_y
+        (the model is planar), shape (n, 3, 2) [px]; NaN for a point behind the camera."""
+        ghat, xi = rows.pose("ghat"), rows["xi"]
+        g_ts = self._geom.g_ts(ghat, xi)
+        front = points_in_camera(g_ts, self._geom.points_t)[..., 0] > 1e-6
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.asarray(self._intr.to_pixels(phi_s(ghat, xi, self._geom)), dtype=float)
+        px = np.stack([u, np.full_like(u, self._intr.cy)], -1)
+        px[~front] = np.nan
+        return px
 
     def _flush_camera(self, parts: _Parts) -> None:
         parts.camera.log_points(self._frames)
@@ -191,8 +251,15 @@ class Recorder:
         self.closed = True
         try:
             self._drain(parts)
-            parts.series.log_gamma1_bound(metrics.get("predicted_bound"), metrics.get("sim_s"))
-            parts.docs.log_metrics(metrics)
+            t_end = metrics.get("sim_s")
+            t_end = float(t_end) if isinstance(t_end, (int, float)) else self._t_last
+            parts.series.log_gamma1_bound(metrics.get("predicted_bound"), t_end)
+            parts.scene.log_final()
+            level, text = verdict(metrics)
+            parts.docs.log_event(t_end, level, text)
+            parts.docs.log_checks(t_end, list(metrics.get("checks") or []))
+            ids = {"application id": self.application_id, "recording id": self.recording_id}
+            parts.docs.log_metrics(metrics, ids=ids)
         finally:
             self._shutdown(parts)
         if self.tmp_path is not None and self.out_path is not None:

@@ -20,6 +20,10 @@ Entity layout:
 - ``plane/xy/robot``, ``plane/xy/robot_est``, ``plane/xy/reference``  the current poses as arrows
 - ``plane/xy/target``          the target points L, M, R in the world
 - ``plane/xy/paths/<path>``    the same trails as ``world/trails``, in 2-D
+- ``plane/xy/start``, ``plane/xy/end``  the robot's first and last position, labelled (static; the end at close)
+- ``plane/xy/whole/<path>``    the whole paths, faint (static, at close), under the paths so far
+- ``plane/xy/grid``            grid lines over the region the run covered, labelled in metres, and
+  ``plane/xy/legend`` the paths' names beside a sample of each (static, at close)
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from ..sensor import POINT_NAMES, Geometry, Intrinsics
 from .common import (
     C_ACTUAL,
     C_ESTIMATED,
+    C_FRAME,
     C_REFERENCE,
     CAMERA_IMAGE,
     POINT_COLORS,
@@ -47,16 +52,17 @@ from .common import (
 
 
 class _Body(NamedTuple):
-    """A drawn pose: entity name under ``world/`` and ``plane/xy/``, its trail's name, colour."""
+    """A drawn pose: entity name under ``world/`` and ``plane/xy/``, its trail's name, colour, legend name."""
 
     entity: str
     trail: str
     color: Color
+    name: str
 
 
-_ROBOT = _Body("robot", "actual", C_ACTUAL)
-_ROBOT_EST = _Body("robot_est", "estimated", C_ESTIMATED)
-_REFERENCE = _Body("reference", "reference", C_REFERENCE)
+_ROBOT = _Body("robot", "actual", C_ACTUAL, "robot (actual)")
+_ROBOT_EST = _Body("robot_est", "estimated", C_ESTIMATED, "robot (estimated, g_or ĝ)")
+_REFERENCE = _Body("reference", "reference", C_REFERENCE, "reference F_r")
 _BODIES = (_ROBOT, _ROBOT_EST, _REFERENCE)
 
 #: The trails' entities, (3-D view's, plane view's) per path: they are drawn over the visible time range
@@ -142,6 +148,11 @@ class Scene:
         self._rec, self._geom, self._intr = rec, geom, intr
         self._camera_height = float(camera_height)
         self._trails = {b.entity: Trail(rec, b.trail, b.color) for b in _BODIES}
+        self._lo = np.full(2, np.inf)  # the region the paths and the target covered so far, (x, y) [m]
+        self._hi = np.full(2, -np.inf)
+        self._first: np.ndarray | None = None  # the robot's first and latest (x, y) [m]
+        self._paths: dict[str, list[np.ndarray]] = {b.trail: [] for b in _BODIES}  # every batch's (x, y) [m]
+        self._last: np.ndarray | None = None
 
     def log_static(self) -> None:
         """The glyphs in their own frames, the camera pinhole and the plane view's transform (static)."""
@@ -190,7 +201,7 @@ class Scene:
         floor[:, 2] = 0.0
         rec.log(
             "world/target/frame",
-            rr.LineStrips3D([pts[[0, 1, 2, 0]], *np.stack([floor, pts], 1)], colors=[[220, 220, 220]], radii=0.008),
+            rr.LineStrips3D([pts[[0, 1, 2, 0]], *np.stack([floor, pts], 1)], colors=[C_FRAME], radii=0.008),
             static=True,
         )
         # Camera: F_s has i_s along the optical axis, j_s left, z up: that is FLU for the pinhole.
@@ -201,7 +212,7 @@ class Scene:
                 resolution=[intr.width, intr.height],
                 camera_xyz=rr.ViewCoordinates.FLU,
                 image_plane_distance=0.5,
-                color=[255, 255, 255],
+                color=[*C_FRAME, 255],
                 line_width=0.004,
             ),
             static=True,
@@ -238,6 +249,94 @@ class Scene:
         )
         for body, g in poses.bodies():
             self._trails[body.entity].extend(g[:, :2], rows.t)
+            self._paths[body.trail].append(g[:, :2].copy())
+        # the grid covers the robot, the reference and the target (not the estimate, which may stray far early on)
+        seen = np.concatenate([poses.robot[:, :2], poses.reference[:, :2], pts_o[..., :2].reshape(-1, 2)])
+        seen = seen[np.isfinite(seen).all(-1)]
+        if len(seen):
+            self._lo, self._hi = np.minimum(self._lo, seen.min(0)), np.maximum(self._hi, seen.max(0))
+        if n and self._first is None:
+            self._first = poses.robot[0, :2].copy()
+            self._marker("start", self._first, "start", "circle")
+        if n:
+            self._last = poses.robot[-1, :2].copy()
+
+    def log_final(self) -> None:
+        """At the end of the run: the robot's end marker, the plane view's grid over the region the run covered
+        (labelled in metres) and its legend (static)."""
+        if self._last is not None:
+            self._marker("end", self._last, "end", "square")
+        for body in _BODIES:  # the whole paths, faint, under the paths so far
+            if self._paths[body.trail]:
+                self._rec.log(
+                    f"plane/xy/whole/{body.trail}",
+                    rr.LineStrips2D(
+                        [np.concatenate(self._paths[body.trail])],
+                        colors=[[*body.color, 70]],
+                        radii=0.008,
+                        draw_order=-5.0,
+                    ),
+                    static=True,
+                )
+        if not np.isfinite(self._lo).all():
+            return
+        span = float(np.max(self._hi - self._lo))
+        step = next((s for s in (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0) if span / s <= 10.0), 100.0)
+        lo = np.floor(self._lo / step) * step - step
+        hi = np.ceil(self._hi / step) * step + step
+        xs = np.arange(lo[0], hi[0] + 0.5 * step, step)
+        ys = np.arange(lo[1], hi[1] + 0.5 * step, step)
+        strips = [[[x, lo[1]], [x, hi[1]]] for x in xs] + [[[lo[0], y], [hi[0], y]] for y in ys]
+        rec = self._rec
+        rec.log(
+            "plane/xy/grid/lines",
+            rr.LineStrips2D(strips, colors=[[*C_FRAME, 110]], radii=0.004 * step / 0.5, draw_order=-10.0),
+            static=True,
+        )
+        ticks = [[x, lo[1]] for x in xs] + [[lo[0], y] for y in ys[1:]]
+        names = [f"x {x:g}" for x in xs] + [f"y {y:g}" for y in ys[1:]]
+        rec.log(
+            "plane/xy/grid/labels",
+            rr.Points2D(ticks, colors=[C_FRAME], radii=0.01 * step, labels=names, show_labels=True, draw_order=-9.0),
+            static=True,
+        )
+        # The legend above the grid's top-left corner: a short sample of each path with its name beside it.
+        x0, y_top = lo[0], hi[1]
+        rows = [y_top + (len(_BODIES) - i) * 0.7 * step for i in range(len(_BODIES))]
+        rec.log(
+            "plane/xy/legend/samples",
+            rr.LineStrips2D(
+                [[[x0, y], [x0 + 0.8 * step, y]] for y in rows],
+                colors=[b.color for b in _BODIES],
+                radii=0.02 * step / 0.5,
+            ),
+            static=True,
+        )
+        rec.log(
+            "plane/xy/legend/names",
+            rr.Points2D(
+                [[x0 + 3.8 * step, y] for y in rows],
+                colors=[b.color for b in _BODIES],
+                radii=0.001,
+                labels=[b.name for b in _BODIES],
+                show_labels=True,
+            ),
+            static=True,
+        )
+
+    def _marker(self, name: str, xy: np.ndarray, label: str, shape: str) -> None:
+        """A labelled marker of the robot's path in the plane view (static): a ring (``circle``) or a box."""
+        r = 0.12
+        if shape == "circle":
+            a = np.linspace(0.0, 2.0 * np.pi, 25)
+            strip = np.stack([xy[0] + r * np.cos(a), xy[1] + r * np.sin(a)], -1)
+        else:
+            strip = np.array(xy) + r * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0]])
+        self._rec.log(
+            f"plane/xy/{name}",
+            rr.LineStrips2D([strip], colors=[C_ACTUAL], radii=0.02, labels=[label], show_labels=True, draw_order=50.0),
+            static=True,
+        )
 
     def _send_pose(self, path: str, idx: list[rr.TimeColumn], g: np.ndarray) -> None:
         """Poses g (n, 3) as the Transform3D of ``path`` (translation (x, y, 0), rotation theta about z)."""
