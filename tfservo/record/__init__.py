@@ -9,7 +9,12 @@ Everything is logged on the ``sim_time`` timeline (seconds, a duration timeline)
   (bottom) (``scene``)
 - ``timeseries/...``               ||g||, ||zhat||, eps_f, bounds; v1, v2, v_xi; xi, alpha; estimation error;
   signals (``timeseries``)
-- ``docs/scenario``, ``docs/metrics``, ``events``  text documents and the events log (``documents``)
+- ``docs/scenario``, ``docs/metrics``, ``checks``, ``events``  text documents, the coloured checks log and the
+  events log (``documents``)
+
+One application id per scenario, ``tfservo-<scenario name>`` (``common.application_id``), and a recording id per
+run. Colours and names of what figure.png also draws come from :mod:`tfservo.style` (the ``C_*`` names are its
+colours).
 
 ``Recorder`` (``recorder``) owns the stream, its sinks, the batching and the file's lifecycle; ``blueprint``
 holds the layout the recording opens with.
@@ -19,15 +24,18 @@ from .blueprint import default_blueprint
 from .common import (
     C_ACTUAL,
     C_BOUND,
+    C_BOUND_CHECK,
     C_BOUND_G1,
     C_DETECTED,
     C_EPS,
     C_ESTIMATED,
     C_PREDICTED,
     C_REFERENCE,
+    C_TRUE,
     POINT_COLORS,
     ROW_KEYS,
     TIMELINE,
+    application_id,
 )
 from .documents import metrics_markdown
 from .recorder import Recorder
@@ -35,16 +43,19 @@ from .recorder import Recorder
 __all__ = [
     "C_ACTUAL",
     "C_BOUND",
+    "C_BOUND_CHECK",
     "C_BOUND_G1",
     "C_DETECTED",
     "C_EPS",
     "C_ESTIMATED",
     "C_PREDICTED",
     "C_REFERENCE",
+    "C_TRUE",
     "POINT_COLORS",
     "ROW_KEYS",
     "TIMELINE",
     "Recorder",
+    "application_id",
     "default_blueprint",
     "metrics_markdown",
 ]

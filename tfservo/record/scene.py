@@ -293,8 +293,10 @@ class Scene:
             rr.LineStrips2D(strips, colors=[[*C_FRAME, 110]], radii=0.004 * step / 0.5, draw_order=-10.0),
             static=True,
         )
-        ticks = [[x, lo[1]] for x in xs] + [[lo[0], y] for y in ys[1:]]
-        names = [f"x {x:g}" for x in xs] + [f"y {y:g}" for y in ys[1:]]
+        every = max(1, int(np.ceil(max(len(xs), len(ys)) / 7)))  # at most ~7 labels an axis: they must not touch
+        lx, ly = xs[::every], ys[every::every]
+        ticks = [[x, lo[1]] for x in lx] + [[lo[0], y] for y in ly]
+        names = [f"x {x:g}" for x in lx] + [f"y {y:g}" for y in ly]
         rec.log(
             "plane/xy/grid/labels",
             rr.Points2D(ticks, colors=[C_FRAME], radii=0.01 * step, labels=names, show_labels=True, draw_order=-9.0),
