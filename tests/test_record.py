@@ -361,6 +361,8 @@ def test_blueprint_answers_the_users_questions(recording):
     assert_close(views["α as sin α, cos α"]["y_range"], [-1.1, 1.1])
     bounds = next(c["VisualBounds2D:range"][0] for p, c in parts.items() if "VisualBounds2D:range" in c)
     assert bounds == {"x_range": [0.0, INTR.width], "y_range": [-80.0, INTR.height]}  # the image and the strip
+    logs = [c["TextLogColumns:text_log_columns"] for c in parts.values() if "TextLogColumns:text_log_columns" in c]
+    assert len(logs) == 2 and all([x["kind"] for x in cols] == [2, 3] for cols in logs)  # level, text; no path
     panel = parts["/time_panel"]
     assert panel["TimePanelBlueprint:timeline"] == ["sim_time"] and panel["TimePanelBlueprint:play_state"] == [1]
 

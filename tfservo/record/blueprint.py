@@ -20,11 +20,16 @@ Scenario documents. The time panel opens paused, at t = 0.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import rerun.blueprint as rrb
 
 from .common import CAMERA_IMAGE, CAMERA_MARGIN_PX, TIMELINE
 from .scene import TRAIL_ENTITIES
 from .timeseries import NORM
+
+# The text logs' columns besides sim_time: the level (coloured) and the text; not the entity path (one per view).
+_LEVEL_BODY: list[Literal["loglevel", "body"]] = ["loglevel", "body"]
 
 
 def default_blueprint(
@@ -108,11 +113,11 @@ def default_blueprint(
             rrb.TextLogView(
                 name="Checks",
                 origin="checks",
-                columns=rrb.TextLogColumns(text_log_columns=["loglevel", "body"]),
+                columns=rrb.TextLogColumns(text_log_columns=_LEVEL_BODY),
                 format_options=rrb.TextLogFormat(monospace_body=True),
             ),
             rrb.TextDocumentView(name="Metrics", origin="docs/metrics"),
-            rrb.TextLogView(name="Events", origin="events"),
+            rrb.TextLogView(name="Events", origin="events", columns=rrb.TextLogColumns(text_log_columns=_LEVEL_BODY)),
             rrb.TextDocumentView(name="Scenario", origin="docs/scenario"),
             active_tab=0,
         ),
