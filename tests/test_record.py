@@ -499,7 +499,15 @@ def test_true_projection_crosses_and_readout(recording):
     assert_close(frame.reshape(3, 4, 2, 2).mean((1, 2)), np.stack([u, np.full(3, INTR.cy)], -1), atol=1e-3)
     assert np.linalg.norm(frame[0, 0] - frame.reshape(3, 4, 2, 2).mean((1, 2))[0]) > 9.0 * INTR.width / 640
     _, text = column(ents["/world/robot/camera/image/readout"], "Points2D:labels")
-    assert text[0] == ["2/3 valid, detection error 0.71 px"] and text[1] == ["3/3 valid, detection error 0.71 px"]
+    off = []  # the mean distance of the valid detections to the estimate's points (from ghat), frames 0 and 1
+    for i, n_valid in ((0, 2), (1, 3)):
+        r = rows[i]
+        est = INTR.to_pixels(phi_s([r["ghat_x"], r["ghat_y"], r["ghat_theta"]], r["xi"], GEOM))
+        det = np.stack([INTR.to_pixels(np.array([r["s_l"], r["s_m"], r["s_r"]])), np.full(3, INTR.cy)], -1) + 0.5
+        off.append(np.linalg.norm(det[:n_valid] - np.stack([est, np.full(3, INTR.cy)], -1)[:n_valid], axis=-1).mean())
+    assert off[0] > 1.0  # the estimate is off, unlike the detections
+    assert text[0] == [f"2/3 valid, detection error 0.71 px, estimate off by {off[0]:.2f} px"]
+    assert text[1] == [f"3/3 valid, detection error 0.71 px, estimate off by {off[1]:.2f} px"]
 
 
 def test_overlay_colours_and_draw_order(recording):

@@ -18,8 +18,8 @@ Entity layout:
 - ``world/robot/camera/image/predicted``  dots where the estimate ĝ puts L, M, R: u = c_x - f_x phi_s(ĝ, xi)
   (section IV-A), v = c_y (the model is planar), per control step
 - ``world/robot/camera/image/true``       crosses around the exact projection of the true markers (where known)
-- ``world/robot/camera/image/readout``    per frame: "3/3 valid, detection error 0.08 px" (detected against the
-  true projection, mean over the valid points)
+- ``world/robot/camera/image/readout``    per frame: "3/3 valid, detection error 0.08 px, estimate off by 2.1 px"
+  (the valid detections against the true projection and against the estimate's points, mean distances)
 
 Draw order, bottom to top: image, plane, crosses, rings, dots -- a predicted dot is never hidden under a ring.
 
@@ -89,12 +89,13 @@ def _cross(r_in: float, r_out: float) -> np.ndarray:
 class CameraFrame:
     """The points of one camera frame at sim time ``t`` [s]: ``detected`` and ``true`` (the exact projection of
     the true markers) pixels (u, v) of L, M, R, shape (3, 2) (NaN where absent), ``valid`` (3,) bool for the
-    detections."""
+    detections; ``predicted``, where the estimate of the frame's step puts them (None: not known yet)."""
 
     t: float
     detected: np.ndarray
     true: np.ndarray
     valid: np.ndarray
+    predicted: np.ndarray | None = None  #: (3, 2) where the estimate of this frame's step puts L, M, R [px]
 
     @classmethod
     def of(cls, t: float, detected_px: np.ndarray | None, true_px: np.ndarray | None, valid: np.ndarray) -> CameraFrame:
@@ -107,15 +108,21 @@ class CameraFrame:
             np.array(valid, dtype=bool).reshape(3),
         )
 
+    def with_predicted(self, predicted: np.ndarray) -> CameraFrame:
+        """This frame with the estimate's points ``predicted`` (3, 2) [px]."""
+        return CameraFrame(self.t, self.detected, self.true, self.valid, np.asarray(predicted, dtype=float))
+
     def readout(self) -> str:
-        """'3/3 valid, detection error 0.08 px': the valid points, and the mean distance of the valid detections
-        to the true projection where it is known."""
+        """'3/3 valid, detection error 0.08 px, estimate off by 2.1 px': the valid points, and the mean distance
+        of the valid detections to the true projection and to the estimate's points, where known."""
         ok = self.valid & np.isfinite(self.detected).all(-1)
         text = f"{int(ok.sum())}/3 valid"
-        both = ok & np.isfinite(self.true).all(-1)
-        if both.any():
-            err = float(np.linalg.norm(self.detected[both] - self.true[both], axis=-1).mean())
-            text += f", detection error {err:.2f} px"
+        for other, what in ((self.true, "detection error"), (self.predicted, "estimate off by")):
+            both = ok & np.isfinite(other).all(-1) if other is not None else np.zeros(3, bool)
+            if both.any():
+                assert other is not None
+                err = float(np.linalg.norm(self.detected[both] - other[both], axis=-1).mean())
+                text += f", {what} {err:.2f} px"
         return text
 
 

@@ -199,7 +199,7 @@ class Recorder:
             return
         self._frames.append(CameraFrame.of(t, detected_px, true_px, valid))
         self._parts.camera.log_image(t, image)
-        if len(self._frames) >= self._batch_rows:
+        if len(self._frames) >= 4 * self._batch_rows:  # frames without steps (normally sent with the steps)
             self._flush_camera(self._parts)
 
     def log_event(self, t: float, level: str, text: str) -> None:
@@ -217,7 +217,17 @@ class Recorder:
         self._t_last = float(rows.t[-1])
         parts.scene.log_steps(rows)
         parts.series.log_steps(rows)
-        parts.camera.log_predicted(rows.t, self._predicted_px(rows))
+        predicted = self._predicted_px(rows)
+        parts.camera.log_predicted(rows.t, predicted)
+        # The frames so far (a frame is logged before its step): each with the prediction of its step, for the
+        # readout; then sent with these steps.
+        if self._frames:
+            ft = np.array([f.t for f in self._frames])
+            k = np.clip(np.searchsorted(rows.t, ft - 1e-9), 0, len(rows) - 1)
+            same = np.abs(rows.t[k] - ft) <= 1e-9
+            pairs = zip(self._frames, k, same, strict=True)
+            self._frames = [f.with_predicted(predicted[j]) if ok else f for f, j, ok in pairs]
+            self._flush_camera(parts)
 
     def _predicted_px(self, rows: StepRows) -> np.ndarray:
         """Where the estimate ĝ puts L, M, R in the image: u = c_x - f_x phi_s(ĝ, xi) (section IV-A), v = c_y
