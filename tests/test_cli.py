@@ -265,6 +265,6 @@ def test_interrupted_run_leaves_a_readable_recording(tmp_path):
     assert m["interrupted"] is True and 0 < m["sim_s"] < 5000
     assert not (out / "recording.rrd.tmp").exists()
     reader = RrdReader(out / "recording.rrd")
-    assert [r.application_id for r in reader.recordings()] == ["tfservo"]
+    assert [r.application_id for r in reader.recordings()] == ["tfservo-fig5_pan_moving_target"]
     paths = {c.entity_path for c in reader.stream().to_chunks()}
     assert {"/timeseries/norm/g", "/docs/metrics"} <= paths

@@ -263,11 +263,30 @@ def test_bounds_are_dashed_lines_named_as_in_the_figure(recording, entity, value
     on = np.isfinite(v)
     assert_close(v[on], np.full(on.sum(), value), atol=0.0)
     assert (~on).sum() >= 20 and on.sum() >= 2 * (~on).sum()  # many dashes: two ends, then a gap
-    assert_close([t.min(), t.max()], [t0, N_STEPS * DT], atol=TIME_ATOL)
+    t_end = (N_STEPS - 1) * DT  # the run's last step: the line ends there, or in the dash gap just before it
+    assert_close(t.min(), t0, atol=TIME_ATOL) and t_end - N_STEPS * DT / 90 < t.max() <= t_end + TIME_ATOL
     assert np.all(np.diff(t) >= 0)
     _, names = column(ents[entity], "SeriesLines:names")
     _, colors = column(ents[entity], "SeriesLines:colors")
     assert names[-1] == [st.label] and colors[-1] == [rgba(st.rgb)]
+
+
+@pytest.mark.parametrize("stop", ["close", "abort"])
+def test_a_run_stopped_early_ends_its_lines_where_it_stopped(tmp_path, stop):
+    """Bounds and segment markers are known for the whole scenario (100 s here) but sent as the run reaches
+    them: a run stopped after 10 steps ends every line at its last step (the viewer's time axis ends there)."""
+    out = tmp_path / "recording.rrd"
+    rec = make_recorder(out, duration=100.0, segment_starts=[0.0, 0.2, 50.0])
+    feed(rec, synthetic_rows(10), with_images=False)
+    rec.close({}) if stop == "close" else rec.abort()
+    ents = read_rrd(out if stop == "close" else out.with_name(out.name + ".tmp"))
+    for entity in ("/timeseries/norm/eps_f", "/timeseries/norm/bound_ideal"):
+        t, v = dashes(ents, entity)
+        # the first dash (100 s / 179 long) runs past the last step (0.3 s): it is cut there
+        assert_close([t.max(), v[-1]], [9 * DT, v[0]], atol=TIME_ATOL) and len(t) == 2
+    t, _ = dashes(ents, "/timeseries/norm/segments")
+    assert_close(t, [0.0, 0.2], atol=TIME_ATOL)
+    assert "/timeseries/norm/bound_check" not in ents or not dashes(ents, "/timeseries/norm/bound_check")[0].size
 
 
 def test_segment_starts_are_marked_on_the_norm_plot(recording):

@@ -263,6 +263,7 @@ class Recorder:
             self._drain(parts)
             t_end = metrics.get("sim_s")
             t_end = float(t_end) if isinstance(t_end, (int, float)) else self._t_last
+            parts.series.finish(t_end)
             parts.series.log_gamma1_bound(metrics.get("predicted_bound"), t_end)
             parts.scene.log_final()
             level, text = verdict(metrics)
@@ -285,6 +286,7 @@ class Recorder:
         self.closed = True
         try:
             self._drain(parts)
+            parts.series.finish(self._t_last)
             parts.docs.log_stopped(reason)
         finally:
             self._shutdown(parts)

@@ -20,7 +20,8 @@ and dashes of whatever figure.png also draws come from :mod:`tfservo.style`:
 - ``timeseries/signal/l``, ``m``, ``r``     the signal s, in the scenario's units (metric or pixels)
 
 Each line's style (SeriesLines / SeriesPoints: name, colour, width) is static; its values are sent in column
-batches. Dashed lines are NaN-broken (:func:`tfservo.record.common.dashed`) and sent once.
+batches. Dashed lines are NaN-broken (:func:`tfservo.record.common.dashed`). The bounds and segment markers known
+before the run are sent as the run reaches their times, so a run stopped early ends its time axis where it stopped.
 """
 
 from __future__ import annotations
@@ -109,43 +110,71 @@ class TimeSeries:
         self._duration = float(duration)
         self._dash_s = max(self._duration / 90.0, 1e-3)  # ~45 dashes over the run, whatever its length
         self._lines = (BoundLine(EPS_F, style.EPS_F, float(eps_f)), *bounds)
-        self._segment_starts = [float(t) for t in segment_starts]
+        # What is known before the run, sent as the run reaches it (an interrupted run's time axis ends where it
+        # stopped): entity -> (times [s], values) not sent yet.
+        self._ahead: dict[str, tuple[np.ndarray, np.ndarray]] = {
+            line.entity: self._samples(line.style, line.value, line.t0, self._duration) for line in self._lines
+        }
+        self._last_sent: dict[str, float] = {}  # entity -> the latest value sent of what was known ahead
+        if len(segment_starts):
+            self._ahead[SEGMENTS] = (np.asarray(segment_starts, dtype=float), np.zeros(len(segment_starts)))
 
     def log_static(self) -> None:
-        """The lines' names, colours and widths (static); the dashed bounds and the segment markers."""
+        """The lines' names, colours and widths, the bounds' and the segment markers' (static)."""
         for path, (_, name, color, width) in _SERIES.items():
             self._style(path, name, color, width)
         for line in self._lines:
-            self._dashed(line.entity, line.style, line.value, line.t0, self._duration)
-        if self._segment_starts:
+            self._style(line.entity, line.style.label, line.style.rgb, 1.5)
+        if SEGMENTS in self._ahead:
             self._rec.log(
                 SEGMENTS,
                 rr.SeriesPoints(names="c_r segment starts", colors=[style.REFERENCE.rgb], markers="up", marker_sizes=5),
                 static=True,
             )
-            self._send(SEGMENTS, time_index(self._segment_starts), np.zeros(len(self._segment_starts)))
 
     def log_steps(self, rows: StepRows) -> None:
-        """A batch of steps: each line's values."""
+        """A batch of steps: each line's values; the bounds and segment markers up to the batch's last step."""
         idx = rows.index()
         for path, (value, _, _, _) in _SERIES.items():
             self._send(path, idx, value(rows, self._intr))
+        if len(rows):
+            self._release(float(rows.t[-1]))
+
+    def finish(self, t_end: float) -> None:
+        """The end of the run at ``t_end`` [s]: the bounds up to there (a dash cut there ends there), the rest
+        of what was known ahead dropped."""
+        self._release(float(t_end), cut=True)
+        self._ahead.clear()
 
     def log_gamma1_bound(self, bound: float | None, t_end: float | None) -> None:
         """Proposition IV.1's bound with the run's observed gamma1, known only at the end: a dashed line at
         ``bound`` (units of ||g||) from 0 to ``t_end`` [s]. Nothing when either is missing or ``t_end`` is 0."""
         if bound is None or not t_end or not np.isfinite(bound):
             return
-        self._dashed(BOUND_G1, style.BOUND_OBSERVED_G1, float(bound), 0.0, float(t_end))
-
-    def _dashed(self, path: str, st: style.Style, value: float, t0: float, t1: float) -> None:
-        self._style(path, st.label, st.rgb, 1.5)
-        if st.dashed:
-            t, v = dashed(t0, t1, value, self._dash_s)
-        else:
-            t, v = np.array([t0, t1]), np.array([value, value])
+        self._style(BOUND_G1, style.BOUND_OBSERVED_G1.label, style.BOUND_OBSERVED_G1.rgb, 1.5)
+        t, v = self._samples(style.BOUND_OBSERVED_G1, float(bound), 0.0, float(t_end))
         if len(t):
-            self._send(path, time_index(t), v)
+            self._send(BOUND_G1, time_index(t), v)
+
+    def _samples(self, st: style.Style, value: float, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """A constant line's samples over [t0, t1] [s]: dashed (NaN-broken) when its style is."""
+        if st.dashed:
+            return dashed(t0, t1, value, self._dash_s)
+        return (np.array([t0, t1]), np.array([value, value])) if t1 > t0 else (np.zeros(0), np.zeros(0))
+
+    def _release(self, t_hi: float, cut: bool = False) -> None:
+        """Send what is known ahead up to ``t_hi`` [s]; with ``cut``, a dash running past ``t_hi`` ends there."""
+        for path, (t, v) in list(self._ahead.items()):
+            n = int(np.searchsorted(t, t_hi + 1e-9, side="right"))
+            t_out, v_out = t[:n], v[:n]
+            last = float(v_out[-1]) if n else self._last_sent.get(path, np.nan)  # the latest value sent
+            inside_dash = n < len(t) and np.isfinite(last) and np.isfinite(v[n]) and (not n or t[n - 1] < t_hi)
+            if cut and path != SEGMENTS and inside_dash:
+                t_out, v_out = np.append(t_out, t_hi), np.append(v_out, last)  # inside a dash: it ends at t_hi
+            if len(t_out):
+                self._send(path, time_index(t_out), v_out)
+                self._last_sent[path] = float(v_out[-1])
+            self._ahead[path] = (t[n:], v[n:])
 
     def _style(self, path: str, name: str, color: Color, width: float) -> None:
         self._rec.log(path, rr.SeriesLines(names=name, colors=[color], widths=width), static=True)
