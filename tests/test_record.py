@@ -604,14 +604,16 @@ def test_metrics_document_leads_with_the_checks_and_reads_plainly():
                 "value": None,
                 "bound": float("nan"),
                 "op": "<=",
-                "passed": False,
-                "status": "not evaluated",
+                "passed": None,
+                "status": "not_evaluated",
+                "reason": "the run ended before t = 20 s",
             },
         ],
     }
     text = metrics_markdown(m)
     assert text.startswith("# Checks: FAIL\n\n1 pass, 1 FAIL, 1 not evaluated\n")
     assert text.index("✖ **FAIL**") < text.index("## Run") and "○ not evaluated" in text
+    assert "| ○ not evaluated | `late` | — | <= | — (the run ended before t = 20 s) |" in text
     assert "True" not in text and "False" not in text and "None" not in text and "{" not in text
     assert "| at_rest | yes |" in text and "| error | — |" in text and "| simulator_warnings | none |" in text
     assert "| max_norm_g_after | t: 20; value: 1.023 |" in text

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
+from .. import metrics as metrics_mod
 from .common import time_index
 
 _LEVELS = {"trace": "TRACE", "debug": "DEBUG", "info": "INFO", "warn": "WARN", "warning": "WARN",
@@ -33,12 +34,9 @@ STATUS_LEVELS = {"pass": "INFO", "fail": "ERROR", "not_evaluated": "WARN"}
 
 
 def check_status(check: Mapping[str, Any]) -> str:
-    """``pass``, ``fail`` or ``not_evaluated``: the check's ``status`` field where it has one, else ``passed``."""
-    status = check.get("status")
-    if status is not None:
-        key = str(status).strip().lower().replace(" ", "_").replace("-", "_")
-        return {"passed": "pass", "failed": "fail", "not_evaluable": "not_evaluated"}.get(key, key)
-    return "pass" if check.get("passed") else "fail"
+    """``pass``, ``fail`` or ``not_evaluated``: :func:`tfservo.metrics.check_status` (the ``status`` field, else
+    ``passed``)."""
+    return metrics_mod.check_status(check)
 
 
 def readable(v: object) -> str:
@@ -69,7 +67,8 @@ def check_line(check: Mapping[str, Any]) -> str:
     """One check as a line: 'pass  final_norm_zhat = 0.0004 <= 0.02' (FAIL, not evaluated likewise)."""
     st = {"pass": "pass", "fail": "FAIL", "not_evaluated": "not evaluated"}.get(check_status(check), "?")
     value = readable(check.get("value"))
-    return f"{st:<13}  {check.get('name')} = {value} {check.get('op', '<=')} {readable(check.get('bound'))}"
+    text = f"{st:<13}  {check.get('name')} = {value} {check.get('op', '<=')} {readable(check.get('bound'))}"
+    return text + (f" ({check['reason']})" if check.get("reason") else "")
 
 
 # metrics.json keys shown in their own sections, not in the key/value table
@@ -86,9 +85,7 @@ def metrics_markdown(metrics: Mapping[str, Any], *, ids: Mapping[str, str] | Non
     lines: list[str] = []
     checks = list(metrics.get("checks") or [])
     if checks:
-        counts = {k: 0 for k in STATUS_MARKS}
-        for c in checks:
-            counts[check_status(c)] = counts.get(check_status(c), 0) + 1
+        counts = metrics_mod.count_statuses(checks)
         verdict = "FAIL" if counts["fail"] else "pass"
         lines += [f"# Checks: {verdict}", ""]
         lines.append(
@@ -99,16 +96,9 @@ def metrics_markdown(metrics: Mapping[str, Any], *, ids: Mapping[str, str] | Non
         rows = []
         for c in checks:
             st = check_status(c)
-            value = readable(c.get("value")) if st != "not_evaluated" or c.get("value") is not None else "—"
-            rows.append(
-                (
-                    STATUS_MARKS.get(st, st),
-                    f"`{c.get('name')}`",
-                    value,
-                    str(c.get("op", "<=")),
-                    readable(c.get("bound")),
-                )
-            )
+            mark, name = STATUS_MARKS.get(st, st), f"`{c.get('name')}`"
+            bound = readable(c.get("bound")) + (f" ({readable(c['reason'])})" if c.get("reason") else "")
+            rows.append((mark, name, readable(c.get("value")), str(c.get("op", "<=")), bound))
         lines += _table(("", "check", "value", "", "bound"), rows)
         lines.append("")
     else:
