@@ -135,8 +135,8 @@ def test_file_is_renamed_and_has_one_recording_and_a_blueprint(recording):
     assert out.is_file() and not out.with_name(out.name + ".tmp").exists()
     reader = RrdReader(out)
     assert [s.application_id for s in reader.recordings()] == ["tfservo-synthetic"]  # one per scenario
-    assert len(reader.blueprints()) == 1  # the default layout travels with the file
-    assert reader.blueprints()[0].application_id == "tfservo-synthetic"
+    # the default layout travels with the file: sent at the start, and again at the end (the run's bounds known)
+    assert [b.application_id for b in reader.blueprints()] == ["tfservo-synthetic"] * 2
 
 
 def test_each_run_has_its_own_recording_id(tmp_path):
@@ -286,6 +286,8 @@ def test_a_run_stopped_early_ends_its_lines_where_it_stopped(tmp_path, stop):
         assert_close([t.max(), v[-1]], [9 * DT, v[0]], atol=TIME_ATOL) and len(t) == 2
     t, _ = dashes(ents, "/timeseries/norm/segments")
     assert_close(t, [0.0, 0.2], atol=TIME_ATOL)
+    if stop == "close":  # the checked bound (from t = 1 s) is not drawn: the final range leaves it out
+        assert_close(blueprint(out)[0]["‖g‖ and its bounds"]["y_range"], [0.0, 1.25 * 0.45])
     assert "/timeseries/norm/bound_check" not in ents or not dashes(ents, "/timeseries/norm/bound_check")[0].size
 
 
@@ -331,12 +333,14 @@ def test_trail_sends_each_point_once_and_ends_at_the_robot(recording, entity, co
     assert_close(strips[-1][0][-1], path[-1])  # the trail ends at the robot
 
 
-def blueprint(path: Path) -> tuple[dict[str, dict], dict[str, dict]]:
-    """The recording's blueprint, read back: (views by display name: class, origin, y range; other entities by
-    path: their last value of each component)."""
+def blueprint(path: Path, which: int = -1) -> tuple[dict[str, dict], dict[str, dict]]:
+    """The recording's blueprint (default: the last one, which the viewer opens with), read back: (views by
+    display name: class, origin, y range; other entities by path: their last value of each component)."""
     reader = RrdReader(path)
+    # in the order they were sent: chunk ids are TUIDs (time first), their hex strings sort by time
+    stores = sorted(reader.blueprints(), key=lambda e: min(c.id for c in reader.stream(store=e).to_chunks()))
     parts: dict[str, dict] = defaultdict(dict)
-    for chunk in reader.stream(store=reader.blueprints()[0]).to_chunks():
+    for chunk in reader.stream(store=stores[which]).to_chunks():
         batch = chunk.to_record_batch()
         for name in batch.schema.names:
             if ":" in name:
@@ -353,8 +357,8 @@ def blueprint(path: Path) -> tuple[dict[str, dict], dict[str, dict]]:
 
 
 def test_blueprint_answers_the_users_questions(recording):
-    """The default layout: the norm plot near its bounds (y from 0 to 1.6 x the largest bound known before the
-    run: 0.6 here), the camera view with the legend strip, the plane and 3-D views, the other series in tabs,
+    """The default layout: the norm plot near its bounds (y from 0 to 1.25 x the largest bound drawn: 0.6 here),
+    the camera view with the legend strip, the plane and 3-D views, the other series in tabs,
     checks / metrics / events / scenario; opening paused (at t = 0), on sim_time."""
     out, _, _ = recording
     views, parts = blueprint(out)
@@ -375,7 +379,7 @@ def test_blueprint_answers_the_users_questions(recording):
         "Scenario": ("TextDocument", "docs/scenario"),
     }
     assert {k: (v["class"], v["origin"]) for k, v in views.items()} == want
-    assert_close(views["‖g‖ and its bounds"]["y_range"], [0.0, 1.6 * 0.6])
+    assert_close(views["‖g‖ and its bounds"]["y_range"], [0.0, 1.25 * 0.6])
     assert views["‖g‖, ‖ẑ‖ whole range"]["y_range"] is None
     assert_close(views["α as sin α, cos α"]["y_range"], [-1.1, 1.1])
     bounds = next(c["VisualBounds2D:range"][0] for p, c in parts.items() if "VisualBounds2D:range" in c)
@@ -399,7 +403,7 @@ def test_view_titles_carry_no_run_numbers(recording, tmp_path):
     views, _ = blueprint(out)
     first, _ = blueprint(recording[0])
     assert set(views) == set(first)
-    assert_close(views["‖g‖ and its bounds"]["y_range"], [0.0, 1.6 * 0.1])
+    assert_close(views["‖g‖ and its bounds"]["y_range"], [0.0, 1.25 * 0.1])
 
 
 def test_timeline_starts_at_zero(recording):
@@ -731,11 +735,14 @@ def test_gamma1_bound_is_a_line_over_the_run(tmp_path):
     out = tmp_path / "recording.rrd"
     rec = make_recorder(out)
     feed(rec, synthetic_rows(10), with_images=False)
-    rec.close({"predicted_bound": 0.5, "sim_s": 2.0})
+    rec.close({"predicted_bound": 0.9, "sim_s": 2.0})
     ents = read_rrd(out)
+    # the layout the file opens with (the last) makes room for it; the one sent at the start could not
+    assert_close(blueprint(out)[0]["‖g‖ and its bounds"]["y_range"], [0.0, 1.25 * 0.9])
+    assert_close(blueprint(out, 0)[0]["‖g‖ and its bounds"]["y_range"], [0.0, 1.25 * 0.6])
     t, v = dashes(ents, "/timeseries/norm/bound_gamma1")
     assert_close([t.min(), t.max()], [0.0, 2.0], atol=TIME_ATOL)
-    assert_close(v[np.isfinite(v)], np.full(np.isfinite(v).sum(), 0.5), atol=0.0) and np.isnan(v).any()
+    assert_close(v[np.isfinite(v)], np.full(np.isfinite(v).sum(), 0.9), atol=0.0) and np.isnan(v).any()
 
 
 def test_abort_says_so_in_the_metrics_document(tmp_path):

@@ -45,8 +45,8 @@ def default_blueprint(
     the plane view and the texts right.
 
     ``norm_range`` (low, high): the norm plot's y range (units of ||g||), chosen to show the bounds (the
-    recorder: 0 to 1.6 x the largest bound known before the run); ``units``: of the signal, in the signal plot's
-    title; ``width`` x ``height`` [px]: the camera image, shown whole with the legend strip above it.
+    recorder: 0 to 1.25 x the largest bound drawn, sent again at the end); ``units``: of the signal, in the signal
+    plot's title; ``width`` x ``height`` [px]: the camera image, shown whole with the legend strip above it.
     ``look_at`` (x, y) [m]: where the 3D view looks from ``distance`` [m] behind-left and above (world).
     """
     cx, cy = float(look_at[0]), float(look_at[1])

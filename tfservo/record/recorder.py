@@ -15,6 +15,8 @@ Thread rule: every Rerun call is made on the caller's thread; the JPEG worker on
 
 from __future__ import annotations
 
+import functools
+import math
 import os
 import uuid
 from collections.abc import Mapping, Sequence
@@ -38,8 +40,8 @@ from .timeseries import BOUND_CHECK, BOUND_IDEAL, BoundLine, TimeSeries
 # Rows buffered before a column batch is sent (file only / live viewer attached). A file gets one chunk per
 # entity for runs up to 4096 steps (a 90 s run at 30 Hz is 2700): `rerun rrd optimize` finds little to merge.
 _BATCH_FILE = 4096
-# The norm plot's y range: 0 to this many times the largest bound known before the run.
-_NORM_HEADROOM = 1.6
+# The norm plot's y range: 0 to this many times the largest bound it draws.
+_NORM_HEADROOM = 1.25
 _BATCH_LIVE = 15
 
 
@@ -131,15 +133,17 @@ class Recorder:
         )
         if bound_check is not None and np.isfinite(bound_check[0]):
             bounds.append(BoundLine(BOUND_CHECK, style.BOUND_CHECK, float(bound_check[0]), float(bound_check[1])))
-        top = _NORM_HEADROOM * max([eps_f_, *(b.value for b in bounds)])
+        self._bounds, self._eps_f = bounds, eps_f_
+        duration_ = float(duration) if duration is not None else 0.0
         rec = rr.RecordingStream(self.application_id, recording_id=self.recording_id, send_properties=True)
         rec.set_log_time_enabled(False)  # sim_time is the only timeline: deterministic, smaller files
         if look_at is None:  # between the reference (g_or(0) = identity assumed) and the target g_tr^-1
             g_to = se2.inverse(np.asarray(geom.g_tr, dtype=float))
             look_at = (0.5 * float(g_to[0]), 0.5 * float(g_to[1]))
-        blueprint = default_blueprint(
-            norm_range=(0.0, top), units=units, width=intr.width, height=intr.height, look_at=look_at
+        self._blueprint = functools.partial(
+            default_blueprint, units=units, width=intr.width, height=intr.height, look_at=look_at
         )
+        blueprint = self._blueprint(norm_range=self._norm_range(duration_))
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if self.tmp_path is not None:
             self.tmp_path.parent.mkdir(parents=True, exist_ok=True)
@@ -161,7 +165,7 @@ class Recorder:
                 rec,
                 eps_f_,
                 bounds,
-                duration=float(duration) if duration is not None else 0.0,
+                duration=duration_,
                 segment_starts=segment_starts,
                 intr=intr if units == "pixels" else None,
             ),
@@ -229,6 +233,13 @@ class Recorder:
             self._frames = [f.with_predicted(predicted[j]) if ok else f for f, j, ok in pairs]
             self._flush_camera(parts)
 
+    def _norm_range(self, t_end: float, extra: float | None = None) -> tuple[float, float]:
+        """The norm plot's y range: 0 to :data:`_NORM_HEADROOM` x the largest bound drawn on a run ending at
+        ``t_end`` [s] (a bound starting later is not drawn), ``extra`` (units of ||g||) included."""
+        horizon = t_end if t_end > 0 else math.inf  # unknown length: every bound
+        drawn = [self._eps_f, *(b.value for b in self._bounds if b.t0 < horizon), *([extra] if extra else [])]
+        return 0.0, _NORM_HEADROOM * max(drawn)
+
     def _predicted_px(self, rows: StepRows) -> np.ndarray:
         """Where the estimate ĝ puts L, M, R in the image: u = c_x - f_x phi_s(ĝ, xi) (section IV-A), v = c_y
         (the model is planar), shape (n, 3, 2) [px]; NaN for a point behind the camera."""
@@ -264,7 +275,13 @@ class Recorder:
             t_end = metrics.get("sim_s")
             t_end = float(t_end) if isinstance(t_end, (int, float)) else self._t_last
             parts.series.finish(t_end)
-            parts.series.log_gamma1_bound(metrics.get("predicted_bound"), t_end)
+            g1 = metrics.get("predicted_bound")
+            parts.series.log_gamma1_bound(g1, t_end)
+            # The layout again, its norm plot's range now knowing the run's length and the observed-gamma1 bound:
+            # the viewer opens a file with the last default layout it holds.
+            g1_ = float(g1) if isinstance(g1, (int, float)) and np.isfinite(g1) and t_end > 0 else None
+            final = self._blueprint(norm_range=self._norm_range(t_end, g1_))
+            parts.rec.send_blueprint(final, make_active=False, make_default=True)
             parts.scene.log_final()
             level, text = verdict(metrics)
             parts.docs.log_event(t_end, level, text)
