@@ -825,3 +825,36 @@ def test_a_kinematic_run_records_what_happened(tmp_path):
     tc, v = dashes(ents, "/timeseries/norm/bound_check")
     assert_close([tc.min(), tc.max()], [10.0, 16.0], atol=TIME_ATOL)
     assert_close(np.unique(v[np.isfinite(v)]), [1.12], atol=0.0)  # the scenario's max_norm_g_after bound
+
+
+class FlickeringCamera(BlinkingCamera):
+    """R hidden in every other frame of [t_off, t_on): the target lost and found again and again (drop-outs)."""
+
+    def measure(self, world):
+        frame = round(self.t * 30.0)
+        m = self.camera.measure(world)
+        self.t += 1.0 / 30.0
+        if self.window[0] <= frame / 30.0 < self.window[1] and frame % 2:
+            m.valid = m.valid.copy()
+            m.valid[2] = False
+        return m
+
+
+def test_target_loss_events_are_capped():
+    """Drop-outs lose and find the target every other frame: the first MAX_LOSS_EVENTS changes are events, then
+    one line says the rest are not logged (the counts stay in metrics.json's detections_lost)."""
+    from conftest import SCENARIOS
+
+    import tfservo
+    from tfservo.simulation import MAX_LOSS_EVENTS
+
+    scn = tfservo.load_scenario(SCENARIOS / "fig5_pan_moving_target.yaml", ["duration=4", "recording.figure=false"])
+    sim = tfservo.build(scn, log=lambda s: None)
+    sim.camera = FlickeringCamera(sim.camera, 1.0, 3.0)
+    res = sim.run()
+    texts = [e["text"] for e in res.metrics["events"]]
+    changes = [x for x in texts if x.startswith(("target lost", "target found again"))]
+    assert len(changes) == MAX_LOSS_EVENTS
+    assert all(x.startswith("target lost" if i % 2 == 0 else "target found again") for i, x in enumerate(changes))
+    assert texts.count("target keeps being lost and found: further changes not logged (detections_lost)") == 1
+    assert res.metrics["detections_lost"] > MAX_LOSS_EVENTS

@@ -35,6 +35,8 @@ from .trajectory import Trajectory
 
 #: Saturation start / stop events logged per run; a controller that keeps switching gets one line saying so.
 MAX_SATURATION_EVENTS = 20
+#: Target lost / found events logged per run (frame drop-outs make many); then one line saying so.
+MAX_LOSS_EVENTS = 20
 
 
 class RunFailed(RuntimeError):
@@ -219,6 +221,7 @@ class Simulation:
         self._saturated = False
         self._saturation_changes = 0
         self._lost_since: float | None = None
+        self._loss_changes = 0
         self._started = False
         self._oracle = False
         self._t_start = 0.0
@@ -395,19 +398,27 @@ class Simulation:
                 s_new = self.lowpass(s_new, t - self._last_frame_t if self._last_frame_t is not None else 0.0)
             self._s_held, self._last_valid_t, self._last_frame_t = s_new, t, t
             if self._lost_since is not None:
-                self.event(t, "info", f"target found again (3/3 points valid) after {t - self._lost_since:.2f} s")
+                self._loss_event(t, f"target found again (3/3 points valid) after {t - self._lost_since:.2f} s")
                 self._lost_since = None
             return meas
         self.lost_frames += 1
         if self._lost_since is None:
             self._lost_since = t
-            self.event(t, "warn", f"target lost ({self._n_valid}/3 points valid)")
+            self._loss_event(t, f"target lost ({self._n_valid}/3 points valid)", "warn")
         if self._s_held is None:
             raise RunFailed(f"target not fully visible in the first camera frame ({self._n_valid}/3 points)")
         max_lost_s = self.scenario.camera.max_lost_s
         if t - self._last_valid_t > max_lost_s:
             raise RunFailed(f"target lost for more than camera.max_lost_s = {max_lost_s} s at t = {t:.2f} s")
         return meas
+
+    def _loss_event(self, t: float, text: str, level: str = "info") -> None:
+        """A target lost / found event, the first :data:`MAX_LOSS_EVENTS` of them, then one saying so."""
+        self._loss_changes += 1
+        if self._loss_changes <= MAX_LOSS_EVENTS:
+            self.event(t, level, text)
+        elif self._loss_changes == MAX_LOSS_EVENTS + 1:
+            self.event(t, "info", "target keeps being lost and found: further changes not logged (detections_lost)")
 
     def _check_warnings(self, t: float) -> None:
         """Surface new simulator warnings as events (checked once per camera frame)."""
