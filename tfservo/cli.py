@@ -178,8 +178,16 @@ def _is_number(s: str) -> bool:
 def cmd_run(args: argparse.Namespace) -> int:
     """``tfservo run SCENARIO``: run one scenario, write its outputs to ``--out`` (default ``runs/<name>``), print
     the metrics and checks; the exit code (``--check``: 1 when a check failed)."""
+    from .outputs import StopSignals
+
+    with StopSignals():  # SIGINT, SIGTERM, SIGHUP: a clean stop with every output written (tfservo.outputs)
+        return _cmd_run(args)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
     from .api import load_scenario, run_scenario
     from .build import BuildError
+    from .outputs import OutputError
     from .scenario import ScenarioError
 
     try:
@@ -198,10 +206,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         res = run_scenario(
             scn, out, record=not args.no_record, spawn=args.spawn, connect=args.connect, log=lambda s: print(f"  {s}")
         )
-    except BuildError as e:  # a bad value found while building (e.g. not transverse)
+    except (BuildError, OutputError) as e:  # a bad value found while building; an unusable or busy --out
         _err(str(e))
         return EXIT_INPUT
     m = res.metrics
+    if res.output_errors:
+        _err(f"could not write {'; '.join(res.output_errors)} (the other outputs are in {out}/)")
+        return EXIT_RUN
     if res.error and not res.interrupted:
         _err(f"run failed: {res.error} (partial outputs in {out}/)")
         return EXIT_RUN
@@ -227,7 +238,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if m["checks"]:
         print("  expectations:")
         _print_checks(m["checks"])
-    print(f"  outputs: {', '.join(sorted(p.name for p in out.iterdir()))}")
+    print(f"  outputs: {', '.join(sorted(p.name for p in out.iterdir() if not p.name.startswith('.')))}")
     from .metrics import checks_ok
 
     return EXIT_CHECK if (args.check or args.strict) and not checks_ok(m["checks"], strict=args.strict) else EXIT_OK

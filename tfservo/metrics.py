@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -34,6 +35,145 @@ def settle_time(scn: Scenario) -> float:
     return float(e.t) if e is not None else 0.5 * scn.duration
 
 
+class RunningMetrics:
+    """The metrics of :func:`compute`, accumulated block by block while a run goes, in memory bounded by the
+    rest window (REST_WINDOW_S of g_om), not by the run's length: maxima, sums and the per-segment maxima are
+    updated from each block of rows, the last window of poses is kept for ``at_rest``.
+
+    ``eps_f`` [m, rad]: the transverse function's size; ``motion``/``duration`` [s]: the segments;
+    ``t_settle`` [s]: where ``max_norm_g_after`` starts. Feed :meth:`update` with column blocks (a mapping
+    column -> array, as :class:`tfservo.trajectory.Trajectory`), then read :meth:`summary`.
+    """
+
+    def __init__(self, *, eps_f: float, motion: Motion, duration: float, t_settle: float) -> None:
+        self.eps_f, self.t_settle = float(eps_f), float(t_settle)
+        self.motion, self.duration = motion, float(duration)
+        self._segs = motion.segments(duration)
+        self.n = 0
+        self.t0 = self.t_last = float("nan")
+        self.final_norm_g = self.final_norm_zhat = float("nan")
+        self.max_after: float | None = None
+        self.est_err_max: float | None = None
+        self.est_err_sq = 0.0
+        self.gamma1_after: float | None = None
+        self.gamma1_whole: float | None = None
+        self.seg_max: list[float | None] = [None] * len(self._segs)
+        self.seg_max_after: list[float | None] = [None] * len(self._segs)
+        self._win_t = np.empty(0)
+        self._win_om = np.empty((0, 3))
+
+    @staticmethod
+    def _nanmax(old: float | None, x: np.ndarray) -> float | None:
+        """Running np.nanmax (None while no finite value was seen)."""
+        x = x[~np.isnan(x)]
+        if not np.any(np.isfinite(x)):
+            return old
+        m = float(x.max())
+        return m if old is None or m > old else old
+
+    @staticmethod
+    def _max(old: float | None, x: np.ndarray) -> float:
+        """Running np.max: a NaN, once seen, stays (as it would in the whole-array maximum)."""
+        m = float(x.max())
+        if old is None:
+            return m
+        return math.nan if math.isnan(old) or math.isnan(m) else max(old, m)
+
+    def update(self, traj: Mapping[str, np.ndarray]) -> None:
+        """Add a block of consecutive rows (columns of one length, in time order)."""
+        t = np.asarray(traj["t"], dtype=float)
+        if not t.size:
+            return
+        g = np.stack([traj["g_x"], traj["g_y"], traj["g_theta"]], -1)
+        g_hat = np.stack([traj["ghat_x"], traj["ghat_y"], traj["ghat_theta"]], -1)
+        norm_g = se2.norm(g)
+        est_err = se2.norm(se2.compose(g, se2.inverse(g_hat)))  # g_tilde = g g_hat^-1 (Assumption IV.1)
+        after = t >= self.t_settle - 1e-9
+        floor = GAMMA1_FLOOR_FRAC * self.eps_f
+        ratio = np.where(norm_g >= floor, est_err / np.maximum(norm_g, 1e-300), np.nan)
+        if self.n == 0:
+            self.t0 = float(t[0])
+        self.n += t.size
+        self.t_last = float(t[-1])
+        self.final_norm_g = float(norm_g[-1])
+        self.final_norm_zhat = float(np.asarray(traj["norm_zhat"])[-1])
+        if np.any(after):
+            self.max_after = self._max(self.max_after, norm_g[after])
+        self.est_err_max = self._max(self.est_err_max, est_err)
+        self.est_err_sq += float(np.sum(est_err**2))
+        self.gamma1_after = self._nanmax(self.gamma1_after, ratio[after])
+        self.gamma1_whole = self._nanmax(self.gamma1_whole, ratio)
+        last = len(self._segs) - 1
+        for j, seg in enumerate(self._segs):
+            # half-open [t0, t1): a boundary sample belongs to the segment it starts; the last one keeps its end
+            sel = (t >= seg.t0 - 1e-9) & ((t < seg.t1 - 1e-9) | (j == last))
+            if np.any(sel):
+                self.seg_max[j] = self._max(self.seg_max[j], norm_g[sel])
+                if np.any(sel & after):
+                    self.seg_max_after[j] = self._max(self.seg_max_after[j], norm_g[sel & after])
+        # the rest window: only the rows that can still be in the last REST_WINDOW_S of the run
+        om = np.stack([traj["om_x"], traj["om_y"], traj["om_theta"]], -1)
+        wt, wom = np.concatenate([self._win_t, t]), np.concatenate([self._win_om, om])
+        keep = wt >= self.t_last - REST_WINDOW_S - 1e-9
+        self._win_t, self._win_om = wt[keep], wom[keep]
+
+    def summary(self, *, k: float, est_noise: float | None = 0.0, bound_ideal: float | None = None) -> dict[str, Any]:
+        """The metrics (as :func:`compute`); ``k`` [1/s] the convergence rate, ``bound_ideal`` the a-priori
+        ideal-case bound (None: eps_f + cr_max / k). Needs at least one row."""
+        if self.n == 0:
+            raise ValueError("no rows: a run's metrics need at least one step")
+        eps_f = self.eps_f
+        rest_excursion = rest_speed = None
+        at_rest = False
+        win_t, win_om = self._win_t, self._win_om
+        if self.t_last - self.t0 >= REST_WINDOW_S and len(win_t) >= 2:
+            rest_excursion = float(se2.norm(se2.between(win_om[-1], win_om)).max())
+            d = np.diff(win_om, axis=0)
+            rest_speed = float((np.hypot(d[:, 0], d[:, 1]) / np.diff(win_t)).max())
+            at_rest = rest_excursion <= REST_RADIUS
+        segs = [
+            {
+                "t0": seg.t0,
+                "t1": seg.t1,
+                "c_r": list(seg.c_r) if seg.c_r is not None else None,
+                "label": seg.describe(),
+                "max_norm_g": self.seg_max[j],
+                "max_norm_g_after_settle": self.seg_max_after[j],
+            }
+            for j, seg in enumerate(self._segs)
+        ]
+        cr_max = self.motion.cr_max(self.duration)
+        eps_bar = eps_f + cr_max / k
+        ideal = bound_ideal if bound_ideal is not None else eps_bar
+        g1 = self.gamma1_after
+        theory = {
+            "eps_f": eps_f,
+            "cr_max": cr_max,
+            "k": k,
+            "eps_bar": eps_bar,
+            "gamma1_observed": g1,  # a consistency check: measured on this run, not known before it
+            "est_noise": est_noise,
+        }
+        return {
+            "eps_f": eps_f,
+            "max_norm_g_after": {"t": self.t_settle, "value": self.max_after},
+            "final_norm_g": self.final_norm_g,
+            "final_norm_zhat": self.final_norm_zhat,
+            "at_rest": at_rest,
+            "rest_excursion": rest_excursion,
+            "rest_speed_max": rest_speed,
+            "est_error_max": self.est_err_max,
+            "est_error_rms": math.sqrt(self.est_err_sq / self.n),
+            "gamma1_observed": g1,
+            "gamma1_whole_run": self.gamma1_whole,
+            "segments": segs,
+            "theory": theory,
+            # Proposition IV.1's form with the gamma1 observed on this run (a consistency check, not a
+            # prediction): bound_ideal / (1 - gamma1_observed), when gamma1_observed < 1.
+            "predicted_bound": (ideal / (1 - g1)) if g1 is not None and g1 < 1 else None,
+        }
+
+
 def compute(
     traj: Mapping[str, np.ndarray],
     *,
@@ -47,76 +187,11 @@ def compute(
 ) -> dict[str, Any]:
     """Metrics of one run; ``traj`` holds the trajectory.csv columns as arrays (a
     :class:`tfservo.trajectory.Trajectory`), in their units (m, rad, s); ``t_settle`` [s], ``k`` [1/s];
-    ``bound_ideal``: the a-priori ideal-case bound (:mod:`tfservo.theory`; None: eps_f + cr_max / k)."""
-    t = traj["t"]
-    g = np.stack([traj["g_x"], traj["g_y"], traj["g_theta"]], -1)
-    g_hat = np.stack([traj["ghat_x"], traj["ghat_y"], traj["ghat_theta"]], -1)
-    norm_g = se2.norm(g)
-    est_err = se2.norm(se2.compose(g, se2.inverse(g_hat)))  # g_tilde = g g_hat^-1 (Assumption IV.1)
-    after = t >= t_settle - 1e-9
-    floor = GAMMA1_FLOOR_FRAC * eps_f
-    ratio = np.where(norm_g >= floor, est_err / np.maximum(norm_g, 1e-300), np.nan)
-
-    def nanmax(x):
-        return float(np.nanmax(x)) if np.any(np.isfinite(x)) else None
-
-    gamma1_after = nanmax(ratio[after]) if np.any(after) else None
-    # at rest: the true platform pose over the last window, against its final pose
-    om = np.stack([traj["om_x"], traj["om_y"], traj["om_theta"]], -1)
-    win = t >= t[-1] - REST_WINDOW_S - 1e-9
-    rest_excursion = rest_speed = None
-    at_rest = False
-    if t[-1] - t[0] >= REST_WINDOW_S and np.count_nonzero(win) >= 2:
-        rest_excursion = float(se2.norm(se2.between(om[-1], om[win])).max())
-        d = np.diff(om[win], axis=0)
-        rest_speed = float((np.hypot(d[:, 0], d[:, 1]) / np.diff(t[win])).max())
-        at_rest = rest_excursion <= REST_RADIUS
-    segs = []
-    segs_t = motion.segments(duration)
-    for j, seg in enumerate(segs_t):
-        t0, t1 = seg.t0, seg.t1
-        # half-open [t0, t1): a boundary sample belongs to the segment it starts; the last one keeps its end
-        sel = (t >= t0 - 1e-9) & ((t < t1 - 1e-9) | (j == len(segs_t) - 1))
-        sel_after = sel & after
-        segs.append(
-            {
-                "t0": t0,
-                "t1": t1,
-                "c_r": list(seg.c_r) if seg.c_r is not None else None,
-                "label": seg.describe(),
-                "max_norm_g": float(norm_g[sel].max()) if np.any(sel) else None,
-                "max_norm_g_after_settle": float(norm_g[sel_after].max()) if np.any(sel_after) else None,
-            }
-        )
-    cr_max = motion.cr_max(duration)
-    eps_bar = eps_f + cr_max / k
-    ideal = bound_ideal if bound_ideal is not None else eps_bar
-    theory = {
-        "eps_f": eps_f,
-        "cr_max": cr_max,
-        "k": k,
-        "eps_bar": eps_bar,
-        "gamma1_observed": gamma1_after,  # a consistency check: measured on this run, not known before it
-        "est_noise": est_noise,
-    }
-    return {
-        "eps_f": eps_f,
-        "max_norm_g_after": {"t": t_settle, "value": float(norm_g[after].max()) if np.any(after) else None},
-        "final_norm_g": float(norm_g[-1]),
-        "final_norm_zhat": float(traj["norm_zhat"][-1]),
-        "at_rest": at_rest,
-        "rest_excursion": rest_excursion,
-        "rest_speed_max": rest_speed,
-        "est_error_max": float(est_err.max()),
-        "est_error_rms": float(np.sqrt(np.mean(est_err**2))),
-        "gamma1_observed": gamma1_after,
-        "gamma1_whole_run": nanmax(ratio),
-        "segments": segs,
-        "theory": theory,
-        # Proposition IV.1's form with the gamma1 observed on this run (a consistency check, not a prediction):
-        # bound_ideal / (1 - gamma1_observed), when gamma1_observed < 1.
-        "predicted_bound": (ideal / (1 - gamma1_after)) if gamma1_after is not None and gamma1_after < 1 else None,
-    }
+    ``bound_ideal``: the a-priori ideal-case bound (:mod:`tfservo.theory`; None: eps_f + cr_max / k).
+    The whole trajectory as one block of :class:`RunningMetrics` (one implementation for both)."""
+    acc = RunningMetrics(eps_f=eps_f, motion=motion, duration=duration, t_settle=t_settle)
+    acc.update(traj)
+    return acc.summary(k=k, est_noise=est_noise, bound_ideal=bound_ideal)
 
 
 #: The status of a check: it held, it did not, or the run could not evaluate it (too short, quantity not measured).
@@ -269,7 +344,7 @@ def est_noise(J_s_g: np.ndarray, e_s: float) -> float:
 
 def run_metrics(
     scn: Scenario,
-    traj: Mapping[str, np.ndarray],
+    traj: Mapping[str, np.ndarray] | RunningMetrics,
     theory: Mapping[str, Any],
     motion: Motion,
     *,
@@ -285,24 +360,23 @@ def run_metrics(
     calibration: Calibration | None,
     events: list[dict[str, Any]],
 ) -> dict[str, Any]:
-    """metrics.json of a run (DESIGN.md): :func:`compute` on the trajectory, the run's counters, the checks."""
-    t = traj["t"]
+    """metrics.json of a run (DESIGN.md): the trajectory's metrics (:class:`RunningMetrics` accumulated during
+    the run, or :func:`compute` on a whole trajectory), the run's counters, the checks. A run without a single
+    step has every trajectory metric null (:data:`TRAJECTORY_KEYS`)."""
+    if isinstance(traj, RunningMetrics):
+        acc = traj
+    else:
+        acc = RunningMetrics(eps_f=theory["eps_f"], motion=motion, duration=scn.duration, t_settle=settle_time(scn))
+        acc.update(traj)
     m: dict[str, Any] = {"scenario": scn.name, "backend": scn.backend}
-    if len(t):
-        m |= compute(
-            traj,
-            eps_f=theory["eps_f"],
-            k=theory["k"],
-            motion=motion,
-            duration=scn.duration,
-            t_settle=settle_time(scn),
-            est_noise=est_noise,
-            bound_ideal=theory.get("bound_ideal"),
-        )
+    if acc.n:
+        m |= acc.summary(k=theory["k"], est_noise=est_noise, bound_ideal=theory.get("bound_ideal"))
         # the a-priori quantities (tfservo.theory), known before the loop, for the expect: bounds
         m["theory"] |= {name: theory.get(name) for name in PRIOR_NAMES}
         m["theory"]["prior"] = theory.get("prior")
-    sim_s = float(t[-1]) if len(t) else 0.0
+    else:
+        m |= dict.fromkeys(TRAJECTORY_KEYS) | {"eps_f": theory.get("eps_f"), "segments": []}
+    sim_s = acc.t_last if acc.n else 0.0
     det = np.asarray(detection_errors_px, dtype=float)
     warnings = dict(simulator_warnings)
     m |= {
@@ -324,5 +398,35 @@ def run_metrics(
         "calibration": calibration.to_dict() if calibration is not None else None,
         "events": events,
     }
-    m["checks"] = run_checks(scn.expect, m) if len(t) else []
+    m["checks"] = run_checks(scn.expect, m) if acc.n else []
     return m
+
+
+#: The metrics that come from the trajectory (null in the metrics.json of a run stopped before its first step).
+TRAJECTORY_KEYS: tuple[str, ...] = (
+    "eps_f", "max_norm_g_after", "final_norm_g", "final_norm_zhat", "at_rest", "rest_excursion", "rest_speed_max",
+    "est_error_max", "est_error_rms", "gamma1_observed", "gamma1_whole_run", "segments", "theory",
+    "predicted_bound",
+)  # fmt: skip
+
+
+def stopped_metrics(scn: Scenario, *, error: str, interrupted: bool, stage: str, wall_s: float) -> dict[str, Any]:
+    """metrics.json of a run that stopped before its loop (``stage``: ``"build"``, e.g. interrupted during the
+    calibration): the DESIGN.md keys, null where the run produced nothing, no checks."""
+    return (
+        {"scenario": scn.name, "backend": scn.backend}
+        | dict.fromkeys(TRAJECTORY_KEYS)
+        | {
+            "segments": [],
+            "wall_s": wall_s,
+            "sim_s": 0.0,
+            "real_time_factor": None,
+            "detection_error_px": None,
+            "detections_lost": 0,
+            "saturated_steps": 0,
+            "interrupted": interrupted,
+            "error": error,
+            "stopped_in": stage,
+            "checks": [],
+        }
+    )

@@ -16,7 +16,7 @@ import os
 import sys
 from array import array
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,6 +25,7 @@ from . import sensor
 from .camera import Measurement
 from .estimators import ModelBasedEstimator, ModelFreeEstimator
 from .interfaces import OracleEstimator
+from .outputs import AtomicFile
 from .trajectory import COLUMNS, csv_header, format_rows
 
 if TYPE_CHECKING:
@@ -56,9 +57,34 @@ class MetricsObserver(BaseObserver):
     """Accumulates what the metrics need beyond the trajectory (detection errors, events) and computes
     ``metrics.json`` (:func:`tfservo.metrics.compute` plus the run's counters and the checks)."""
 
+    #: Steps buffered before they are added to the running metrics (one numpy pass per block).
+    BLOCK = 1024
+
     def __init__(self) -> None:
         self.detection_errors_px = array("d")  # 8 bytes a value: a day-long rendered run stays small
         self.events: list[dict[str, Any]] = []
+        self.running: metrics_mod.RunningMetrics | None = None
+        self._rows: list[tuple[float, ...]] = []
+
+    def on_start(self, sim: Simulation) -> None:
+        """Start the running metrics (memory bounded whatever the run's length)."""
+        scn = sim.scenario
+        self.running = metrics_mod.RunningMetrics(
+            eps_f=sim.theory["eps_f"], motion=sim.motion, duration=scn.duration, t_settle=metrics_mod.settle_time(scn)
+        )
+        self._rows.clear()
+
+    def on_step(self, step: Step) -> None:
+        """Buffer the step's row; add the buffer to the running metrics when full."""
+        self._rows.append(step.values)
+        if len(self._rows) >= self.BLOCK:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._rows and self.running is not None:
+            block = np.array(self._rows, dtype=float).reshape(-1, len(COLUMNS))
+            self.running.update({c: block[:, j] for j, c in enumerate(COLUMNS)})
+        self._rows.clear()
 
     def on_frame(self, t: float, frame: Measurement) -> None:
         """Detection error of the image processing against the exact projection (u and v) [px]."""
@@ -94,9 +120,13 @@ class MetricsObserver(BaseObserver):
 
     def metrics(self, sim: Simulation, *, wall_s: float, error: str | None, interrupted: bool) -> dict[str, Any]:
         """metrics.json of the run so far (DESIGN.md), with the ``expect:`` checks."""
+        if self.running is None:
+            self.on_start(sim)
+        self._flush()
+        assert self.running is not None
         return metrics_mod.run_metrics(
             sim.scenario,
-            sim.trajectory,
+            self.running,
             sim.theory,
             sim.motion,
             est_noise=self.est_noise(sim),
@@ -141,42 +171,68 @@ class ProgressBar(BaseObserver):
 
 
 class TrajectoryWriter(BaseObserver):
-    """Streams ``trajectory.csv`` while the run goes: rows are written every ``flush_every`` steps to
-    ``<path>.tmp``, renamed onto ``path`` when the run ends (also after a failure or Ctrl-C)."""
+    """Streams ``trajectory.csv`` while the run goes: rows are written every ``flush_every`` steps to a fresh
+    temporary file beside ``path`` (:class:`tfservo.outputs.AtomicFile`: never through a symlink), renamed onto
+    ``path`` when the run ends (also after a failure or a stop). Memory stays at ``flush_every`` rows.
+
+    A write that fails (disk full) stops the writing: the temporary file is removed, no ``trajectory.csv`` is
+    left that looks complete, and ``on_finish`` raises the error (the run's other outputs are still written).
+    """
 
     def __init__(self, path: Path | str, flush_every: int = 256) -> None:
         self.path = Path(path)
-        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
         self.flush_every = int(flush_every)
         self._rows: list[tuple[float, ...]] = []
-        self._fh: TextIO | None = None
+        self._file: AtomicFile | None = None
+        self.error: OSError | None = None  #: the write error that stopped the file, if any
+
+    @property
+    def tmp_path(self) -> Path | None:
+        """The temporary file being written (None before the start and after the end)."""
+        return None if self._file is None else self._file.tmp_path
 
     def on_start(self, sim: Simulation) -> None:
         """Open the temporary file and write the header."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = self.tmp_path.open("w", encoding="utf-8", newline="")
-        self._fh.write(csv_header())
+        self._file = AtomicFile(self.path)
+        self._write(csv_header())
 
     def on_step(self, step: Step) -> None:
         """Buffer the step's row; write the buffer when full."""
+        if self._file is None:
+            return
         self._rows.append(step.row())
         if len(self._rows) >= self.flush_every:
             self._flush()
 
+    def _write(self, text: str) -> None:
+        f = self._file
+        if f is None:
+            return
+        try:
+            f.fh.write(text)
+            f.fh.flush()
+        except OSError as e:
+            self.error = e
+            f.discard()
+            self._file = None
+
     def _flush(self) -> None:
-        if self._fh is not None and self._rows:
-            self._fh.write(format_rows(np.array(self._rows, dtype=float).reshape(-1, len(COLUMNS))))
-            self._fh.flush()
+        if self._rows:
+            self._write(format_rows(np.array(self._rows, dtype=float).reshape(-1, len(COLUMNS))))
         self._rows.clear()
 
     def on_finish(self, result: Result) -> None:
-        """Write the rest, close, rename onto ``path``."""
-        if self._fh is None:
-            return
+        """Write the rest, close, rename onto ``path``; raise the write error if the file could not be written."""
         self._flush()
-        self._fh.close()
-        self._fh = None
-        os.replace(self.tmp_path, self.path)
+        f, self._file = self._file, None
+        if f is not None:
+            try:
+                f.commit()
+            except OSError as e:
+                self.error = e
+        if self.error is not None:
+            raise OSError(self.error.errno, f"{self.path.name} not written: {self.error.strerror or self.error}")
 
 
 class RerunRecorder(BaseObserver):

@@ -12,9 +12,7 @@ trajectory, the metrics and the ``expect:`` checks. Build one with :func:`tfserv
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -29,9 +27,13 @@ from .camera import LowPass, Measurement
 from .control import ControlOutput
 from .faults import LostPolicy
 from .interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
+from .outputs import AtomicFile, atomic_path, strict_json, write_text_atomic
 from .scenario import Scenario
 from .sensor import Geometry
-from .trajectory import Trajectory
+from .trajectory import Trajectory, csv_header, format_rows
+
+#: Rows preallocated for the in-memory trajectory at most (it doubles beyond): a huge duration costs nothing upfront.
+_PREALLOCATE_ROWS = 1 << 16
 
 #: Saturation start / stop events logged per run; a controller that keeps switching gets one line saying so.
 MAX_SATURATION_EVENTS = 20
@@ -80,18 +82,14 @@ def json_default(v: Any) -> Any:
     return float(v)
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename (a reader never sees half a file)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 @dataclass
 class Result:
     """What a run produced: the trajectory, the metrics (metrics.json) and the ``expect:`` checks.
 
-    ``error`` is the reason a run failed (None when it completed); ``interrupted`` is True after Ctrl-C.
+    ``error`` is the reason a run failed (None when it completed); ``interrupted`` is True after Ctrl-C, SIGTERM
+    or SIGHUP; ``output_errors`` lists the outputs that could not be written after the loop (``"figure.png:
+    OSError: ..."``; the others were written). ``trajectory`` holds every step, or every ``stride``-th of a long
+    run (``Trajectory.max_rows``).
     """
 
     scenario: Scenario
@@ -99,6 +97,7 @@ class Result:
     metrics: dict[str, Any]
     error: str | None = None
     interrupted: bool = False
+    output_errors: list[str] = field(default_factory=list)
 
     @property
     def checks(self) -> list[dict[str, Any]]:
@@ -114,27 +113,68 @@ class Result:
 
         return self.error is None and not self.interrupted and checks_ok(self.checks)
 
-    def save(self, out_dir: Path | str, *, trajectory: bool = True, figure: bool | None = None) -> Path:
+    def mark_interrupted(self, reason: str, stage: str) -> None:
+        """Record a stop that came after the loop (``stage``: ``"writing"``): metrics.json says so."""
+        self.interrupted = True
+        self.error = self.error or reason
+        self.metrics["interrupted"] = True
+        self.metrics["error"] = self.error
+        self.metrics.setdefault("stopped_in", stage)
+
+    def save(
+        self, out_dir: Path | str, *, trajectory: bool = True, figure: bool | None = None, metrics: bool = True
+    ) -> Path:
         """Write ``scenario.resolved.yaml``, ``trajectory.csv``, ``figure.png`` and ``metrics.json`` to ``out_dir``.
 
         ``trajectory=False`` skips the CSV (a :class:`tfservo.observers.TrajectoryWriter` streamed it already);
-        ``figure`` defaults to the scenario's ``recording.figure``. The recording is an observer's
-        (:class:`tfservo.observers.RerunRecorder`). Every file is written to a temporary name, then renamed.
+        ``figure`` defaults to the scenario's ``recording.figure``; ``metrics=False`` leaves metrics.json to a
+        later :meth:`write_metrics`. The recording is an observer's (:class:`tfservo.observers.RerunRecorder`).
+        Every file is written to a temporary name, then renamed (:mod:`tfservo.outputs`); a file that cannot be
+        written is listed in :attr:`output_errors` and the others are still written; metrics.json comes last and
+        lists them.
         """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(out / "scenario.resolved.yaml", self.scenario.to_yaml())
+        self._try(out / "scenario.resolved.yaml", lambda p: write_text_atomic(p, self.scenario.to_yaml()))
         if trajectory:
-            tmp = out / "trajectory.csv.tmp"
-            self.trajectory.write_csv(tmp)
-            os.replace(tmp, out / "trajectory.csv")
+            self._try(out / "trajectory.csv", self._write_csv)
         want_figure = self.scenario.recording.figure if figure is None else figure
         if want_figure and len(self.trajectory) > 1:
-            from .figures import plot_result
-
-            plot_result(self, out / "figure.png")
-        write_text_atomic(out / "metrics.json", json.dumps(self.metrics, indent=2, default=json_default) + "\n")
+            self._try(out / "figure.png", self._write_figure)
+        if metrics:
+            self.write_metrics(out)
         return out
+
+    def write_metrics(self, out_dir: Path | str) -> Path | None:
+        """Write ``metrics.json`` (strict JSON: null for undefined values) with :attr:`output_errors`; returns
+        its path, or None when it could not be written (then listed in :attr:`output_errors`)."""
+        path = Path(out_dir) / "metrics.json"
+        self.metrics["output_errors"] = list(self.output_errors)
+        ok = self._try(path, lambda p: write_text_atomic(p, strict_json(self.metrics)))
+        return path if ok else None
+
+    def _try(self, path: Path, write: Callable[[Path], object]) -> bool:
+        try:
+            write(path)
+            return True
+        except Exception as e:  # one output failing must not lose the others (issue 10, item 5)
+            self.output_errors.append(f"{path.name}: {type(e).__name__}: {e}")
+            return False
+
+    def _write_csv(self, path: Path) -> None:
+        f = AtomicFile(path)
+        try:
+            f.fh.write(csv_header() + format_rows(self.trajectory.array()))
+        except BaseException:
+            f.discard()
+            raise
+        f.commit()
+
+    def _write_figure(self, path: Path) -> None:
+        from .figures import plot_result
+
+        with atomic_path(path) as tmp:
+            plot_result(self, tmp)
 
 
 class StageClock:
@@ -192,6 +232,9 @@ class Simulation:
     log: Callable[[str], None] = print
     clock: StageClock | None = None  #: per-stage time accounting (``tfservo bench``); None: off, no cost
     on_lost: LostPolicy | None = None  #: what the loop does while the target is lost (None: ``fail``)
+    #: rows the in-memory :attr:`trajectory` holds at most (evenly decimated beyond, ``Trajectory.max_rows``);
+    #: None: every step. The metrics see every step either way (:class:`tfservo.metrics.RunningMetrics`).
+    trajectory_max_rows: int | None = None
 
     def __post_init__(self) -> None:
         from .observers import MetricsObserver
@@ -199,7 +242,7 @@ class Simulation:
         rate = self.scenario.controller.rate_hz
         self.dt = 1.0 / rate
         self.n_steps = int(round(self.scenario.duration * rate))
-        self.trajectory = Trajectory(self.n_steps + 1)
+        self.trajectory = Trajectory(min(self.n_steps + 1, _PREALLOCATE_ROWS))  # grows as needed
         self.metrics_observer = MetricsObserver()
         self.observers: list[Observer] = [self.metrics_observer]
         self.i = 0
@@ -226,6 +269,7 @@ class Simulation:
         self._oracle = False
         self._t_start = 0.0
         self._result: Result | None = None
+        self.output_errors: list[str] = []  #: observers that failed to finish (their files), "Name: error"
 
     # ------------------------------------------------------------------------------------------------- state
     @property
@@ -245,6 +289,9 @@ class Simulation:
             raise RuntimeError("this simulation has started already (build a new one to run again)")
         self.observers.extend(observers)
         self._started = True
+        if self.trajectory_max_rows is not None and not len(self.trajectory):
+            n = min(self.n_steps + 1, self.trajectory_max_rows, _PREALLOCATE_ROWS)
+            self.trajectory = Trajectory(n, max_rows=self.trajectory_max_rows)
         self._oracle = isinstance(self.estimator, OracleEstimator)  # a runtime protocol check: once, not per step
         self._t_start = time.perf_counter()
         for obs in self.observers:
@@ -448,23 +495,37 @@ class Simulation:
             self._check_warnings(self.t)
         wall_s = self.build_s + time.perf_counter() - self._t_start
         metrics = self.metrics_observer.metrics(self, wall_s=wall_s, error=error, interrupted=interrupted)
-        self._result = Result(self.scenario, self.trajectory, metrics, error, interrupted)
+        if interrupted:
+            metrics["stopped_in"] = "loop"
+        self._result = Result(self.scenario, self.trajectory, metrics, error, interrupted, self.output_errors)
         for obs in self.observers:
-            obs.on_finish(self._result)
+            try:
+                obs.on_finish(self._result)
+            except Exception as e:  # one observer's file failing (disk full, viewer gone) must not lose the others
+                self.output_errors.append(f"{type(obs).__name__}: {type(e).__name__}: {e}")
         return self._result
 
-    def run(self, observers: Iterable[Observer] = ()) -> Result:
-        """Run to the end (or the first failure, or Ctrl-C) with ``observers``; always returns a Result."""
+    def run(self, observers: Iterable[Observer] = (), *, should_stop: Callable[[], str | None] | None = None) -> Result:
+        """Run to the end (or the first failure, or Ctrl-C) with ``observers``; always returns a Result.
+
+        ``should_stop`` is polled before each step: a non-empty string (the reason, e.g. ``"SIGTERM"``) stops
+        the run between two steps, as interrupted (:class:`tfservo.outputs.StopSignals` turns signals into one).
+        """
         self.start(observers)
         error, interrupted = None, False
         try:
             while not self.done:
+                if should_stop is not None and (why := should_stop()):
+                    interrupted, error = True, f"interrupted ({why})"
+                    break
                 self.step()
         except RunFailed as e:
             error = str(e)
-            self.event(self.trajectory.t[-1] if len(self.trajectory) else 0.0, "error", error)
+            self.event(self.t, "error", error)
         except KeyboardInterrupt:
             interrupted, error = True, "interrupted"
+        if interrupted:
+            self.event(max(self.t - self.dt, 0.0), "warn", f"run {error}")
         return self.finish(error, interrupted)
 
     @property

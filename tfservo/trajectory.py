@@ -40,12 +40,23 @@ class Trajectory(Mapping[str, np.ndarray]):
 
     Rows are appended into a float64 array that doubles its capacity when full (8 bytes per value, 224 bytes per
     step). Column views are read-only and cover the rows appended so far.
+
+    ``max_rows`` bounds the memory of a long run: when that many rows are held, every second one is dropped and
+    from then on only every :attr:`stride`-th appended row is kept (the stride doubles each time), so a run of
+    any length holds at most ``max_rows`` rows, evenly spaced (for a figure; the metrics are accumulated on
+    every step by :class:`tfservo.metrics.RunningMetrics`, and ``trajectory.csv`` streams every row).
     """
 
-    def __init__(self, capacity: int = 1024) -> None:
-        self._data = np.empty((max(int(capacity), 1), len(COLUMNS)))
+    def __init__(self, capacity: int = 1024, max_rows: int | None = None) -> None:
+        if max_rows is not None and max_rows < 2:
+            raise ValueError(f"max_rows must be >= 2, got {max_rows}")
+        cap = max(int(capacity), 1) if max_rows is None else min(max(int(capacity), 1), max_rows)
+        self._data = np.empty((cap, len(COLUMNS)))
         self._n = 0
         self._pending: list[Sequence[float]] = []
+        self.max_rows = max_rows
+        self.stride = 1  #: one row kept in this many appended (1 until max_rows is reached)
+        self.appended = 0  #: rows appended in all (kept or not)
 
     @classmethod
     def from_array(cls, rows: np.ndarray) -> Trajectory:
@@ -78,6 +89,10 @@ class Trajectory(Mapping[str, np.ndarray]):
     def append(self, row: Sequence[float]) -> None:
         """Append one step (values in COLUMNS order). Rows are buffered and copied into the array in blocks of
         ``_BLOCK`` (one numpy conversion per block instead of one per row); every read flushes first."""
+        i = self.appended
+        self.appended += 1
+        if i % self.stride:
+            return
         self._pending.append(row)
         if len(self._pending) >= _BLOCK:
             self._flush()
@@ -86,8 +101,22 @@ class Trajectory(Mapping[str, np.ndarray]):
         k = len(self._pending)
         if not k:
             return
+        limit = self.max_rows
+        if limit is not None and self._n + k > limit:  # decimate: keep rows 0, 2, 4, ... of those held
+            rows = np.concatenate([self._data[: self._n], np.asarray(self._pending, dtype=float)])
+            self._pending.clear()
+            while len(rows) > limit:
+                # the rows held are the appended ones i = 0, s, 2s, ...; keep i = 0, 2s, 4s, ... (stride 2s)
+                rows = rows[::2]
+                self.stride *= 2
+            if len(self._data) < len(rows):
+                self._data = np.empty((limit, len(COLUMNS)))
+            self._data[: len(rows)] = rows
+            self._n = len(rows)
+            return
         if self._n + k > len(self._data):
-            grown = np.empty((max(2 * len(self._data), self._n + k), len(COLUMNS)))
+            cap = max(2 * len(self._data), self._n + k)
+            grown = np.empty((cap if limit is None else min(cap, limit), len(COLUMNS)))
             grown[: self._n] = self._data[: self._n]
             self._data = grown
         self._data[self._n : self._n + k] = self._pending
