@@ -303,12 +303,12 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """``tfservo report DIRS...``: combine run directories into one page (:func:`tfservo.report.build_report`)."""
-    from .report import build_report
+    from .report import build_report, is_run_dir
 
     dirs = [Path(d) for d in args.dirs]
-    missing = [d for d in dirs if not (d / "metrics.json").is_file()]
+    missing = [d for d in dirs if not is_run_dir(d)]  # an incomplete run (no metrics.json) is a row of the page
     if missing:
-        _err(f"{missing[0]}: no metrics.json (not a run directory)")
+        _err(f"{missing[0]}: not a run directory (no metrics.json, scenario.resolved.yaml, trajectory.csv)")
         return EXIT_INPUT
     try:
         check_out_file(Path(args.out))

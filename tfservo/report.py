@@ -9,7 +9,10 @@ table, the runs and the checks counted by status; below it, each run's figure, a
 
 HTML output is self-contained (figures embedded as base64 PNG; the links are relative to the report's folder);
 Markdown output links the figures the same way. Missing files or keys are shown as "–", never an error: a report
-is most useful exactly when some run went wrong.
+is most useful exactly when some run went wrong. A run directory without metrics.json (a run killed before it
+finished) is a row marked ``incomplete``; an interrupted run shows where it stopped (``interrupted (loop)``).
+Files are read and linked only as regular files (a symlink planted as metrics.json or figure.png is neither
+followed nor embedded) and the page is written through a temporary file and a rename.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from . import runinfo
+from .outputs import LOCK_NAME, RUN_FILES, read_regular, write_text_atomic
 from .metrics import FAIL, NOT_EVALUATED, PASS, STATUSES, check_status, count_statuses
 
 # Summary columns: (metrics key, header, format)
@@ -63,17 +67,42 @@ def _fmt(value: object, spec: str = "{}") -> str:
         return str(value)
 
 
+#: Largest metrics.json and figure.png a report reads [bytes] (a planted huge file is a row's error, not a hang).
+MAX_METRICS_BYTES = 16 << 20
+MAX_FIGURE_BYTES = 32 << 20
+
+
+def is_run_dir(d: Path) -> bool:
+    """``d`` is a directory a run wrote into (metrics.json, or the files a run writes first: an incomplete run)."""
+    return d.is_dir() and any((d / n).exists() or (d / n).is_symlink() for n in RUN_FILES + (LOCK_NAME,))
+
+
 def _load(run_dir: Path) -> dict:
-    """metrics.json of a run as a dict (an ``_error`` key says why it could not be read)."""
+    """metrics.json of a run as a dict (an ``_error`` key says why it could not be read; ``_missing`` that there
+    is none). Read only as a regular file (never through a symlink), at most MAX_METRICS_BYTES, strict JSON."""
     path = Path(run_dir) / "metrics.json"
+    if not (path.exists() or path.is_symlink()):
+        return {"scenario": Path(run_dir).name, "_error": "no metrics.json (the run did not finish)", "_missing": True}
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_regular(path, max_bytes=MAX_METRICS_BYTES), parse_constant=_reject_constant)
         if not isinstance(data, dict):
             raise ValueError("not a JSON object")
     except (OSError, ValueError) as e:
         return {"scenario": Path(run_dir).name, "_error": f"{path.name}: {e}"}
     data.setdefault("scenario", Path(run_dir).name)
     return data
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"not strict JSON ({name})")
+
+
+def _figure_png(path: Path) -> bytes | None:
+    """figure.png's bytes if it is a regular file (never through a symlink) of at most MAX_FIGURE_BYTES."""
+    try:
+        return read_regular(path, max_bytes=MAX_FIGURE_BYTES)
+    except OSError:
+        return None
 
 
 @dataclass
@@ -83,7 +112,9 @@ class RunRow:
     run_dir: Path  #: the directory as given
     metrics: dict[str, Any]  #: metrics.json (``_error`` when unreadable)
     info: dict[str, Any] | None  #: run.json (None for runs without one)
-    status: str  #: pass | fail | not evaluated | run failed | interrupted | no checks | no metrics
+    status: (
+        str  #: pass | fail | not evaluated | run failed | interrupted [(stage)] | no checks | no metrics | incomplete
+    )
     counts: dict[str, int]  #: the checks by status (:data:`tfservo.metrics.STATUSES`)
     files: dict[str, Path] = field(default_factory=dict)  #: LINKS label -> existing file
 
@@ -117,10 +148,12 @@ class RunRow:
 
 
 def _run_status(m: dict, counts: dict[str, int]) -> str:
+    if m.get("_missing"):
+        return "incomplete"
     if "_error" in m:
         return "no metrics"
     if m.get("interrupted"):
-        return "interrupted"
+        return f"interrupted ({m['stopped_in']})" if m.get("stopped_in") else "interrupted"
     if m.get("error"):
         return "run failed"
     if not m.get("checks"):
@@ -135,7 +168,7 @@ def run_row(run_dir: Path | str) -> RunRow:
     d = Path(run_dir)
     m = _load(d)
     counts = count_statuses(m.get("checks") or [])
-    files = {label: d / name for label, name in LINKS if (d / name).is_file()}
+    files = {label: d / name for label, name in LINKS if (d / name).is_file() and not (d / name).is_symlink()}
     return RunRow(d, m, runinfo.read(d), _run_status(m, counts), counts, files)
 
 
@@ -166,10 +199,7 @@ def build_report(run_dirs: list[Path], out: Path) -> Path:
     else:
         raise ValueError(f"report output must end in .html or .md, got {out.name!r}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, out)
-    return out
+    return write_text_atomic(out, text)
 
 
 def _rel(path: Path, out: Path) -> str:
@@ -309,8 +339,9 @@ def _html(rows: list[RunRow], out: Path) -> str:
     )
     figs = []
     for i, (label, r) in enumerate(zip(labels, rows, strict=True)):
-        if "figure" in r.files:
-            b64 = base64.b64encode(r.files["figure"].read_bytes()).decode("ascii")
+        png = _figure_png(r.files["figure"]) if "figure" in r.files else None
+        if png is not None:
+            b64 = base64.b64encode(png).decode("ascii")
             img = (
                 f'<a href="{e(_rel(r.files["figure"], out))}"><img alt="figure of {e(label)}" '
                 f'src="data:image/png;base64,{b64}"></a>'
