@@ -83,7 +83,9 @@ class Trajectory(Mapping[str, np.ndarray]):
         """Read a ``trajectory.csv`` written by :meth:`write_csv` (columns matched by name)."""
         with Path(path).open(encoding="utf-8") as fh:
             header = fh.readline().strip().split(",")
-            body = np.loadtxt(fh, delimiter=",", ndmin=2) if header else np.empty((0, 0))
+            rest = fh.read()
+        # a run stopped before its first step writes the header alone
+        body = np.loadtxt(rest.splitlines(), delimiter=",", ndmin=2) if rest.strip() else np.empty((0, 0))
         return cls.from_columns({h: body[:, j] if body.size else [] for j, h in enumerate(header)})
 
     def append(self, row: Sequence[float]) -> None:
