@@ -26,8 +26,8 @@ def load_scenario(path: Path | str, overrides: Iterable[str] = (), *, ci: bool =
 
 
 #: Rows of the in-memory trajectory a :func:`run_scenario` keeps at most (every step up to this, evenly spaced
-#: steps beyond): ~4.5 MB, 11 min at 30 Hz. The metrics see every step and trajectory.csv streams every row.
-TRAJECTORY_MAX_ROWS = 20_000
+#: steps beyond): ~2.2 MB, 5.5 min at 30 Hz. The metrics see every step and trajectory.csv streams every row.
+TRAJECTORY_MAX_ROWS = 10_000
 
 
 def run_scenario(

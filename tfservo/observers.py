@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import sys
 from array import array
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -195,7 +196,7 @@ class TrajectoryWriter(BaseObserver):
         """Open the temporary file and write the header."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = AtomicFile(self.path)
-        self._write(csv_header())
+        self._write(csv_header)
 
     def on_step(self, step: Step) -> None:
         """Buffer the step's row; write the buffer when full."""
@@ -205,12 +206,12 @@ class TrajectoryWriter(BaseObserver):
         if len(self._rows) >= self.flush_every:
             self._flush()
 
-    def _write(self, text: str) -> None:
+    def _write(self, text: Callable[[], str]) -> None:
         f = self._file
         if f is None:
             return
         try:
-            f.fh.write(text)
+            f.fh.write(text())
             f.fh.flush()
         except OSError as e:
             self.error = e
@@ -219,7 +220,8 @@ class TrajectoryWriter(BaseObserver):
 
     def _flush(self) -> None:
         if self._rows:
-            self._write(format_rows(np.array(self._rows, dtype=float).reshape(-1, len(COLUMNS))))
+            rows = np.array(self._rows, dtype=float).reshape(-1, len(COLUMNS))
+            self._write(lambda: format_rows(rows))
         self._rows.clear()
 
     def on_finish(self, result: Result) -> None:
