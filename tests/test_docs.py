@@ -65,6 +65,7 @@ MODULES = (
     "tfservo.report",
     "tfservo.runinfo",
     "tfservo.suite",
+    "tfservo.outputs",
     "tfservo.cli",
     "tfservo.worlds",
     "tfservo.worlds.base",
