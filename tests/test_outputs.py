@@ -116,6 +116,31 @@ def test_symlinks_planted_in_out_are_replaced_never_followed(tmp_path):
     assert not _tmp_leftovers(out) and not (out / "recording.rrd.tmp").exists()
 
 
+class _PlantDuringRun(tfservo.BaseObserver):
+    """Plants symlinks under the names of files written after the loop, while the run goes (after the clear)."""
+
+    def __init__(self, out: Path, victims: Path, names: list[str]) -> None:
+        self.out, self.victims, self.names = out, victims, names
+
+    def on_step(self, step) -> None:
+        if step.i == 10:
+            for name in self.names:
+                (self.victims / name).write_text("precious")
+                (self.out / name).symlink_to(self.victims / name)
+
+
+def test_symlinks_planted_while_the_run_goes_are_replaced(tmp_path):
+    out, victims = tmp_path / "out", tmp_path / "victims"
+    victims.mkdir()
+    names = ["metrics.json", "figure.png", "recording.rrd", "trajectory.csv"]
+    plant = _PlantDuringRun(out, victims, names)
+    tfservo.run_scenario(_scn(), out, record=True, progress=False, log=lambda s: None, observers=[plant])
+    for name in names:
+        assert (victims / name).read_text() == "precious", name
+        assert (out / name).is_file() and not (out / name).is_symlink(), name
+    strict_load(out / "metrics.json")
+
+
 def test_a_symlinked_lock_is_refused(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
