@@ -84,7 +84,7 @@ def test_a_rerun_removes_the_stale_files_of_an_earlier_run(tmp_path):
     (out / "notes.txt").write_text("mine")  # not a run's file: left alone
     _run(out, "recording.figure=false")  # this run writes no figure and no recording
     names = {p.name for p in out.iterdir() if not p.name.startswith(".tfservo")}
-    assert names == {"metrics.json", "trajectory.csv", "scenario.resolved.yaml", "notes.txt"}
+    assert names == {"metrics.json", "trajectory.csv", "scenario.resolved.yaml", "run.json", "notes.txt"}
     assert (out / "trajectory.csv").read_text().startswith("t,g_x")
 
 
@@ -102,7 +102,7 @@ def test_symlinks_planted_in_out_are_replaced_never_followed(tmp_path):
     out.mkdir()
     victims.mkdir()
     planted = ["scenario.resolved.yaml", "trajectory.csv", "recording.rrd", "recording.rrd.tmp", "figure.png"]
-    planted += ["metrics.json"]
+    planted += ["metrics.json", "run.json"]
     for name in planted:
         (victims / name).write_text("precious")
         (out / name).symlink_to(victims / name)
@@ -110,7 +110,7 @@ def test_symlinks_planted_in_out_are_replaced_never_followed(tmp_path):
     assert res.passed or res.checks  # it ran
     for name in planted:
         assert (victims / name).read_text() == "precious", name
-    for name in ("scenario.resolved.yaml", "trajectory.csv", "recording.rrd", "figure.png", "metrics.json"):
+    for name in ("scenario.resolved.yaml", "trajectory.csv", "recording.rrd", "figure.png", "metrics.json", "run.json"):
         assert (out / name).is_file() and not (out / name).is_symlink(), name
     verify_rrd(out / "recording.rrd")
     assert not _tmp_leftovers(out) and not (out / "recording.rrd.tmp").exists()

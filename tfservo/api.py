@@ -46,9 +46,9 @@ def run_scenario(
 
     Outputs: ``scenario.resolved.yaml`` and ``run.json`` (first), ``trajectory.csv`` (streamed), ``recording.rrd``
     (when ``record`` and the scenario's ``recording.enabled``; ``spawn``/``connect`` stream to a viewer),
-    ``figure.png``, ``metrics.json`` (last). ``out_dir`` is owned for the run (:class:`tfservo.outputs.RunDir`: locked, an
-    earlier run's files removed; another run holding it raises :class:`tfservo.outputs.OutputError`) and every
-    file is written through a temporary file and a rename.
+    ``figure.png``, ``metrics.json`` (last). ``out_dir`` is owned for the run (:class:`tfservo.outputs.RunDir`:
+    locked, an earlier run's files removed; another run holding it raises :class:`tfservo.outputs.OutputError`)
+    and every file is written through a temporary file and a rename.
 
     A run that fails, or is stopped by SIGINT, SIGTERM or SIGHUP (:class:`tfservo.outputs.StopSignals`, in the
     main thread) during the build, the loop or the writing, still writes them: ``metrics.json`` says

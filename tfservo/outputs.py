@@ -36,6 +36,7 @@ import numpy as np
 #: The files a run writes into its directory (DESIGN.md "Outputs"); a new run into the directory removes them first.
 RUN_FILES: tuple[str, ...] = (
     "scenario.resolved.yaml",
+    "run.json",
     "trajectory.csv",
     "recording.rrd",
     "figure.png",

@@ -27,8 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from . import runinfo
-from .outputs import LOCK_NAME, RUN_FILES, read_regular, write_text_atomic
 from .metrics import FAIL, NOT_EVALUATED, PASS, STATUSES, check_status, count_statuses
+from .outputs import LOCK_NAME, RUN_FILES, read_regular, write_text_atomic
 
 # Summary columns: (metrics key, header, format)
 COLUMNS = (

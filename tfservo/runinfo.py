@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
 import platform
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -45,11 +44,9 @@ def run_info(scn: Scenario, *, started_at: _dt.datetime | None = None) -> dict[s
 
 def write(out_dir: Path | str, scn: Scenario, *, started_at: _dt.datetime | None = None) -> Path:
     """Write ``run.json`` for a run of ``scn`` into ``out_dir`` (atomically); return its path."""
-    path = Path(out_dir) / FILE
-    tmp = path.with_name(FILE + ".tmp")
-    tmp.write_text(json.dumps(run_info(scn, started_at=started_at), indent=2) + "\n")
-    os.replace(tmp, path)
-    return path
+    from .outputs import strict_json, write_text_atomic  # a temporary file and a rename, never through a symlink
+
+    return write_text_atomic(Path(out_dir) / FILE, strict_json(run_info(scn, started_at=started_at)))
 
 
 def read(run_dir: Path | str) -> dict[str, Any] | None:
