@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import ROOT, SCENARIOS
-from test_signals import strict_load, verify_rrd
+from test_signals import one_error_line, strict_load, verify_rrd
 
 import tfservo
 from tfservo import cli, metrics, outputs
@@ -49,7 +49,7 @@ def test_a_second_run_into_a_held_directory_is_refused_with_exit_2(tmp_path, cap
             RunDir(out).open()  # flock: per open file, so this conflicts in one process too
         rc = cli.main(["run", str(FIG4), "--out", str(out), "--set", "duration=2"])
         err = capsys.readouterr().err
-    assert rc == 2 and err.count("\n") == 1 and "another run is writing there" in err, err
+    assert rc == 2 and one_error_line(err) and "another run is writing there" in err, err
     assert not (out / "metrics.json").exists()
     with RunDir(out):  # released: the next run may take it
         pass
@@ -73,7 +73,7 @@ def test_a_concurrent_cli_run_is_refused(tmp_path):
         holder.kill()
         holder.communicate()
     assert p.returncode == 2, p.stderr
-    assert p.stderr.count("\n") == 1 and f"pid {holder.pid}" in p.stderr and "Traceback" not in p.stderr
+    assert one_error_line(p.stderr) and f"pid {holder.pid}" in p.stderr and "Traceback" not in p.stderr
 
 
 def test_a_rerun_removes_the_stale_files_of_an_earlier_run(tmp_path):
@@ -93,7 +93,7 @@ def test_out_that_is_a_file_is_bad_input(tmp_path, capsys):
     f.write_text("x")
     assert cli.main(["run", str(FIG4), "--out", str(f), "--set", "duration=2"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "exists and is not a directory" in err and f.read_text() == "x"
+    assert one_error_line(err) and "exists and is not a directory" in err and f.read_text() == "x"
 
 
 # ------------------------------------------------------------------------------------------------- symlinks
@@ -192,7 +192,7 @@ def test_a_figure_that_cannot_be_written_keeps_the_other_outputs(tmp_path, monke
     out = tmp_path / "out"
     rc = cli.main(["run", str(FIG4), "--out", str(out), "--set", "duration=8"])
     err = capsys.readouterr().err
-    assert rc == 3 and err.count("\n") == 1 and "figure.png" in err and "No space left" in err, err
+    assert rc == 3 and one_error_line(err) and "figure.png" in err and "No space left" in err, err
     m = strict_load(out / "metrics.json")
     assert m["output_errors"] == ["figure.png: OSError: [Errno 28] No space left on device"]
     assert m["error"] is None and m["sim_s"] == 8.0 and len(m["checks"]) == 3  # the run itself is whole
@@ -381,7 +381,7 @@ def test_report_marks_incomplete_runs_and_embeds_no_symlinked_file(tmp_path):
     (stopped / "figure.png").unlink()
     (stopped / "figure.png").symlink_to(secret)
     page = build_report([ok, killed, stopped], tmp_path / "report.html").read_text()
-    assert "incomplete" in page and "interrupted (loop)" in page and "pass" in page
+    assert "no metrics.json (the run did not finish)" in page and "interrupted (loop)" in page and "pass" in page
     assert base64.b64encode(secret.read_bytes()).decode() not in page
     md = build_report([ok, killed, stopped], tmp_path / "report.md").read_text()
     assert "secret.png" not in md and "stopped/figure.png" not in md and "ok/figure.png" in md

@@ -84,6 +84,13 @@ def _wait_for(mark: Path, proc: subprocess.Popen, timeout_s: float = 90.0) -> No
         time.sleep(0.02)
 
 
+def one_error_line(stderr: str) -> bool:
+    """stderr holds exactly one error line (``tfservo: error: ...``) besides ``tfservo: warning:`` lines."""
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("tfservo: error: ")]
+    return len(errors) == 1 and all(ln.startswith(("tfservo: error: ", "tfservo: warning: ")) for ln in lines)
+
+
 def strict_load(path: Path) -> dict:
     """JSON as a strict parser reads it: NaN, Infinity are errors."""
 
@@ -147,7 +154,7 @@ def test_each_signal_at_each_stage_leaves_valid_outputs(tmp_path):
         _, err = proc.communicate(timeout=120)
         assert proc.returncode == 3, (stage, sig.name, err)
         assert "Traceback" not in err and "interrupted" in err, err
-        assert len(err.strip().splitlines()) == 1, err
+        assert one_error_line(err), err
         m = check_outputs(out, stage, rate_hz=30.0)
         assert sig.name in m["error"]
         if stage == "loop":

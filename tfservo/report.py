@@ -10,7 +10,7 @@ table, the runs and the checks counted by status; below it, each run's figure, a
 HTML output is self-contained (figures embedded as base64 PNG; the links are relative to the report's folder);
 Markdown output links the figures the same way. Missing files or keys are shown as "–", never an error: a report
 is most useful exactly when some run went wrong. A run directory without metrics.json (a run killed before it
-finished) is a row marked ``incomplete``; an interrupted run shows where it stopped (``interrupted (loop)``).
+finished) is a row marked ``no metrics``; an interrupted run shows where it stopped (``interrupted (loop)``).
 Files are read and linked only as regular files (a symlink planted as metrics.json or figure.png is neither
 followed nor embedded) and the page is written through a temporary file and a rename.
 """
@@ -78,11 +78,11 @@ def is_run_dir(d: Path) -> bool:
 
 
 def _load(run_dir: Path) -> dict:
-    """metrics.json of a run as a dict (an ``_error`` key says why it could not be read; ``_missing`` that there
-    is none). Read only as a regular file (never through a symlink), at most MAX_METRICS_BYTES, strict JSON."""
+    """metrics.json of a run as a dict (an ``_error`` key says why it could not be read, or that there is none).
+    Read only as a regular file (never through a symlink), at most MAX_METRICS_BYTES, strict JSON."""
     path = Path(run_dir) / "metrics.json"
     if not (path.exists() or path.is_symlink()):
-        return {"scenario": Path(run_dir).name, "_error": "no metrics.json (the run did not finish)", "_missing": True}
+        return {"scenario": Path(run_dir).name, "_error": "no metrics.json (the run did not finish)"}
     try:
         data = json.loads(read_regular(path, max_bytes=MAX_METRICS_BYTES), parse_constant=_reject_constant)
         if not isinstance(data, dict):
@@ -112,9 +112,7 @@ class RunRow:
     run_dir: Path  #: the directory as given
     metrics: dict[str, Any]  #: metrics.json (``_error`` when unreadable)
     info: dict[str, Any] | None  #: run.json (None for runs without one)
-    status: (
-        str  #: pass | fail | not evaluated | run failed | interrupted [(stage)] | no checks | no metrics | incomplete
-    )
+    status: str  #: pass | fail | not evaluated | run failed | interrupted [(stage)] | no checks | no metrics
     counts: dict[str, int]  #: the checks by status (:data:`tfservo.metrics.STATUSES`)
     files: dict[str, Path] = field(default_factory=dict)  #: LINKS label -> existing file
 
@@ -148,8 +146,6 @@ class RunRow:
 
 
 def _run_status(m: dict, counts: dict[str, int]) -> str:
-    if m.get("_missing"):
-        return "incomplete"
     if "_error" in m:
         return "no metrics"
     if m.get("interrupted"):
