@@ -126,7 +126,8 @@ def check_outputs(out: Path, stage: str, rate_hz: float, recorded: bool = True) 
         assert len(traj) == 0 and m["sim_s"] == 0.0 and m["checks"] == []
         assert not (out / "recording.rrd").exists()
     else:
-        assert len(traj) >= 300 and len(traj) == round(m["sim_s"] * rate_hz) + 1
+        assert len(traj) == round(m["sim_s"] * rate_hz) + 1
+        assert len(traj) >= (300 if stage == "loop" else 2)
         assert traj.t[-1] == pytest.approx(m["sim_s"])
         if recorded:
             verify_rrd(out / "recording.rrd")
@@ -142,14 +143,23 @@ def test_each_signal_at_each_stage_leaves_valid_outputs(tmp_path):
     for stage in STAGES:
         for sig in SIGNALS:
             out = tmp_path / f"{stage}_{sig.name}"
-            duration = "5000" if stage == "loop" else "12"
+            duration = "5000" if stage == "loop" else "6"
             argv = ["run", str(scn), "--out", str(out), "--set", f"duration={duration}"]
             d = tmp_path / f"w_{stage}_{sig.name}"
             d.mkdir()
             procs[stage, sig] = (*_start(d, stage, argv), out)
-    for (_stage, sig), (proc, mark, _) in procs.items():
-        _wait_for(mark, proc)
-        proc.send_signal(sig)
+    pending = dict(procs)
+    deadline = time.monotonic() + 120
+    while pending:  # each child is signalled as soon as it is there (a loop child must not burn the CPU meanwhile)
+        for key, (proc, mark, _) in list(pending.items()):
+            if mark.exists():
+                proc.send_signal(key[1])
+                del pending[key]
+            elif proc.poll() is not None or time.monotonic() > deadline:
+                for p, _, _ in procs.values():
+                    p.kill()
+                raise AssertionError(f"{key[0]}/{key[1].name}: the child never reached its stage: {proc.communicate()}")
+        time.sleep(0.02)
     for (stage, sig), (proc, _, out) in procs.items():
         _, err = proc.communicate(timeout=120)
         assert proc.returncode == 3, (stage, sig.name, err)
@@ -159,6 +169,8 @@ def test_each_signal_at_each_stage_leaves_valid_outputs(tmp_path):
         assert sig.name in m["error"]
         if stage == "loop":
             assert 10 < m["sim_s"] < 5000
+        elif stage == "writing":
+            assert m["sim_s"] == 6.0  # the loop had finished: every row is there
 
 
 def test_one_signal_stops_the_whole_suite(tmp_path):
