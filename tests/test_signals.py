@@ -148,29 +148,37 @@ def test_each_signal_at_each_stage_leaves_valid_outputs(tmp_path):
             d = tmp_path / f"w_{stage}_{sig.name}"
             d.mkdir()
             procs[stage, sig] = (*_start(d, stage, argv), out)
-    pending = dict(procs)
-    deadline = time.monotonic() + 120
-    while pending:  # each child is signalled as soon as it is there (a loop child must not burn the CPU meanwhile)
-        for key, (proc, mark, _) in list(pending.items()):
-            if mark.exists():
-                proc.send_signal(key[1])
-                del pending[key]
-            elif proc.poll() is not None or time.monotonic() > deadline:
-                for p, _, _ in procs.values():
-                    p.kill()
-                raise AssertionError(f"{key[0]}/{key[1].name}: the child never reached its stage: {proc.communicate()}")
-        time.sleep(0.02)
-    for (stage, sig), (proc, _, out) in procs.items():
-        _, err = proc.communicate(timeout=120)
-        assert proc.returncode == 3, (stage, sig.name, err)
-        assert "Traceback" not in err and "interrupted" in err, err
-        assert one_error_line(err), err
-        m = check_outputs(out, stage, rate_hz=30.0)
-        assert sig.name in m["error"]
-        if stage == "loop":
-            assert 10 < m["sim_s"] < 5000
-        elif stage == "writing":
-            assert m["sim_s"] == 6.0  # the loop had finished: every row is there
+    try:
+        pending = dict(procs)
+        deadline = time.monotonic() + 120
+        while pending:  # each child is signalled as soon as it is there (a loop child must not burn the CPU meanwhile)
+            for key, (proc, mark, _) in list(pending.items()):
+                if mark.exists():
+                    proc.send_signal(key[1])
+                    del pending[key]
+                elif proc.poll() is not None or time.monotonic() > deadline:
+                    for p, _, _ in procs.values():
+                        p.kill()
+                    raise AssertionError(
+                        f"{key[0]}/{key[1].name}: the child never reached its stage: {proc.communicate()}"
+                    )
+            time.sleep(0.02)
+        for (stage, sig), (proc, _, out) in procs.items():
+            _, err = proc.communicate(timeout=120)
+            assert proc.returncode == 3, (stage, sig.name, err)
+            assert "Traceback" not in err and "interrupted" in err, err
+            assert one_error_line(err), err
+            m = check_outputs(out, stage, rate_hz=30.0)
+            assert sig.name in m["error"]
+            if stage == "loop":
+                assert 10 <= m["sim_s"] < 5000  # marked at step 300 (t = 10 s): stopped there, not at the end
+            elif stage == "writing":
+                assert m["sim_s"] == 6.0  # the loop had finished: every row is there
+    finally:  # a failed assertion must not leave children behind (nor their pipes open)
+        for proc, _, _ in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
 
 
 def test_one_signal_stops_the_whole_suite(tmp_path):
