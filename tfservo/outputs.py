@@ -41,6 +41,7 @@ RUN_FILES: tuple[str, ...] = (
     "recording.rrd",
     "figure.png",
     "metrics.json",
+    "error.log",  # the traceback of an unexpected error (tfservo.cli)
 )
 #: The lock file of a run directory (kept: removing it would let two runs lock two different files).
 LOCK_NAME = ".tfservo.lock"
