@@ -244,8 +244,14 @@ def test_cli_analyze_writes_json_and_png_and_bad_input_exits_2(tmp_path):
     path = SCENARIOS / "ideal_true_fixed_target.yaml"
     run_dir = tmp_path / "run"
     run(scenario.load(path, overrides=["duration=40"])).save(run_dir, figure=False)
+    (tmp_path / "a").mkdir()
+    for name in ("analysis.json", "analysis.png"):  # planted links are replaced, never written through
+        (tmp_path / f"victim_{name}").write_text("precious")
+        (tmp_path / "a" / name).symlink_to(tmp_path / f"victim_{name}")
     p = tfservo_cli("analyze", path, "--out", tmp_path / "a", "--run", run_dir, "--set", "duration=40")
     assert p.returncode == 0, p.stderr
+    for name in ("analysis.json", "analysis.png"):
+        assert (tmp_path / f"victim_{name}").read_text() == "precious" and not (tmp_path / "a" / name).is_symlink()
     a = json.loads((tmp_path / "a" / "analysis.json").read_text())
     assert a["gain"]["bound_method"] == "integral" and a["prop41"]["cond19_holds"] is True
     assert a["measured"]["max_norm_g_after"] <= a["measured"]["predicted_max_norm_g_after"] + 1e-4

@@ -285,6 +285,22 @@ def test_failed_runs_are_rows(tmp_path):
     assert rows[2]["error"].startswith("build: ") and rows[2]["passed"] is None and rows[2]["final_norm_zhat"] is None
 
 
+def test_outputs_replace_planted_symlinks_never_follow_them(tmp_path):
+    out, victims = tmp_path / "out", tmp_path / "victims"
+    out.mkdir()
+    victims.mkdir()
+    names = ("results.parquet", "sweep.json", "summary.png", "report.html")
+    for name in names:
+        (victims / name).write_text("precious")
+        (out / name).symlink_to(victims / name)
+    data = _spec(axes=[{"key": "estimator.kind", "values": ["true"]}], metrics=["final_norm_zhat"])
+    sweep.run_sweep(_load(data), out, workers=1, log=lambda s: None)
+    for name in names:
+        assert (victims / name).read_text() == "precious", name
+        assert (out / name).is_file() and not (out / name).is_symlink(), name
+    assert not [p.name for p in out.iterdir() if ".tmp" in p.name]
+
+
 def test_passed_column_counts_not_evaluated_checks_as_not_failed():
     """A run whose only failing-looking check could not be evaluated is a passed row, as in `tfservo check`."""
     spec = _load(_spec(axes=[{"key": "estimator.kind", "values": ["true", "model_free", "model_based"]}]))

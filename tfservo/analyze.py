@@ -25,6 +25,7 @@ import numpy as np
 from . import se2, theory
 from .build import build
 from .metrics import GAMMA1_FLOOR_FRAC, checks_ok
+from .outputs import atomic_path, write_text_atomic
 from .scenario import Scenario
 from .trajectory import Trajectory
 
@@ -198,7 +199,7 @@ def measured(run_dir: Path, a: dict[str, Any]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------------ files
 def to_json(a: dict[str, Any]) -> str:
     """analysis.json's text: plot-only keys (``_...``) left out, non-finite numbers as null."""
-    return json.dumps(theory._clean(a), indent=2) + "\n"
+    return json.dumps(theory._clean(a), indent=2, allow_nan=False) + "\n"
 
 
 def write(a: dict[str, Any], out_dir: Path | str) -> tuple[Path, Path]:
@@ -206,7 +207,7 @@ def write(a: dict[str, Any], out_dir: Path | str) -> tuple[Path, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     jp, pp = out / "analysis.json", out / "analysis.png"
-    jp.write_text(to_json(a), encoding="utf-8")
+    write_text_atomic(jp, to_json(a))  # a temporary file and a rename: never half-written, never via a symlink
     plot(a, pp)
     return jp, pp
 
@@ -354,7 +355,8 @@ def plot(a: dict[str, Any], png: Path | str, dpi: int = 110) -> Path:
         for j, part in enumerate(textwrap.wrap(w, 78)):
             ax3.text(0.0, ty, ("! " if j == 0 else "  ") + part, fontsize=6.8, color="#b22222", transform=ax3.transAxes)
             ty -= 0.032
-    fig.savefig(png, dpi=dpi)
+    with atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
     return png
 
 

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from .observers import BaseObserver
+from .outputs import write_text_atomic
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 #: The speed probe (bare kernels of 10 s of kinematic Fig. 5, RTF) on the machine the targets were set on
@@ -561,11 +562,12 @@ def main(argv: list[str] | None = None) -> int:
             " probe / the reference's, and held to half its target)"
         )
     if args.json:
-        Path(args.json).write_text(
+        write_text_atomic(
+            args.json,
             json.dumps(
                 {"machine": info, "quick": args.quick, "cases": [asdict(r) for r in results]}, indent=2, default=float
             )
-            + "\n"
+            + "\n",
         )
     missed = [r.name for r in results if r.meets(fraction, normalized=args.quick) is False]
     if missed:

@@ -71,6 +71,7 @@ from pydantic import (
 from . import scenario as scenario_mod
 from . import yamlio
 from .metrics import checks_ok
+from .outputs import atomic_path, write_text_atomic
 from .scenario import Scenario, ScenarioError
 from .simulation import json_default
 
@@ -873,7 +874,8 @@ def _write_part(parts: Path, task_id: str, rows: list[dict[str, Any]]) -> None:
             ("batched", pa.bool_()),
         ]
     )
-    tmp = parts / f".{task_id}.parquet.tmp"
+    tmp = parts / f".{task_id}.parquet.tmp"  # not *.parquet: the part reader never takes it for a finished part
+    tmp.unlink(missing_ok=True)  # a leftover (or planted) file or link is removed, not written through
     pq.write_table(pa.Table.from_pylist(rows, schema=schema), tmp, compression="zstd")
     os.replace(tmp, parts / f"{task_id}.parquet")
 
@@ -965,9 +967,8 @@ def build_table(sweep: Sweep, runs: Sequence[Run], rows: dict[str, dict[str, Any
 def _write_table(table: pa.Table, path: Path) -> None:
     import pyarrow.parquet as pq
 
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp, compression="zstd")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:  # a fresh temporary file (O_EXCL: never a planted symlink) and a rename
+        pq.write_table(table, str(tmp), compression="zstd")
 
 
 def run_sweep(
@@ -1039,7 +1040,7 @@ def run_sweep(
             "runs": len(runs),
             "tfservo": _version(),
         }
-        (out / "sweep.json").write_text(json.dumps(manifest, indent=2) + "\n")
+        write_text_atomic(out / "sweep.json", json.dumps(manifest, indent=2, allow_nan=False) + "\n")
         n_todo = sum(len(t.runs) for t in tasks)
         log(
             f"tfservo: sweep {sweep.spec.name}: {len(runs)} runs"

@@ -19,7 +19,6 @@ import base64
 import html
 import json
 import math
-import os
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ import numpy as np
 import yaml
 from matplotlib.figure import Figure
 
+from .outputs import atomic_path, write_text_atomic
 from .report import _CSS
 
 if TYPE_CHECKING:
@@ -149,9 +149,8 @@ def plot_summary(result: SweepResult, out_png: Path | str, *, dpi: int = 110) ->
     out_png = Path(out_png)
     fig = summary_figure(result)
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_png.with_name(f".{out_png.name}.tmp")
-    fig.savefig(tmp, dpi=dpi, format="png")
-    os.replace(tmp, out_png)
+    with atomic_path(out_png) as tmp:  # a fresh temporary file and a rename (never through a symlink)
+        fig.savefig(tmp, dpi=dpi, format="png")
     return out_png
 
 
@@ -553,10 +552,7 @@ def write_html(result: SweepResult, png: Path | None, out: Path | str) -> Path:
         + "".join(body)
         + "</body></html>\n"
     )
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, out)
-    return out
+    return write_text_atomic(out, text)
 
 
 def write_report(result: SweepResult) -> tuple[Path, Path]:
