@@ -255,6 +255,31 @@ def test_interrupted_sweep_keeps_the_finished_runs(tmp_path, monkeypatch):
     assert sweep.run_sweep(sw, tmp_path, workers=1, plots=False, log=lambda s: None).ran == 4
 
 
+@pytest.mark.parametrize("signame", ["SIGTERM"])  # SIGHUP and SIGINT: the same StopSignals path
+def test_a_signal_stops_the_sweep_with_the_finished_runs_kept(tmp_path, signame):
+    """What `timeout` or a CI cancellation sends: exit 3, results.parquet with the finished runs, no worker left,
+    and the same command resumes."""
+    import signal
+    import time
+
+    spec = tmp_path / "s.yaml"
+    spec.write_text(yaml.safe_dump(_spec(execution={"batch_size": 1}, set={"duration": 40, "recording.figure": False})))
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "tfservo", "sweep", str(spec), "--out", str(out), "--workers", "2", "--no-batch"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    t0 = time.monotonic()
+    while not list((out / "parts").glob("*.parquet")) and time.monotonic() - t0 < 120 and p.poll() is None:
+        time.sleep(0.05)
+    p.send_signal(getattr(signal, signame))
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 3, (stdout, stderr)
+    assert "interrupted after" in stderr and "Traceback" not in stderr
+    n = pq.read_table(out / "results.parquet").num_rows
+    assert 1 <= n < 6
+    q = _cli(spec, "--out", out, "--workers", "1", "--no-batch")
+    assert q.returncode == 0 and f"6/6 runs in the table ({6 - n} run now, {n} resumed)" in q.stdout, q.stdout
+
+
 def test_batched_and_single_paths_give_the_same_table(tmp_path):
     kinds = {"key": "estimator.kind", "values": ["true", "model_free", "model_based"]}
     data = _spec(repetitions=2, set={"duration": 8, "recording.figure": False, "camera.noise_px": 0.2})

@@ -71,7 +71,7 @@ from pydantic import (
 from . import scenario as scenario_mod
 from . import yamlio
 from .metrics import checks_ok
-from .outputs import atomic_path, write_text_atomic
+from .outputs import StopSignals, atomic_path, write_text_atomic
 from .scenario import Scenario, ScenarioError
 from .simulation import json_default
 
@@ -1071,11 +1071,14 @@ def run_sweep(
         payloads = [_payload(sweep, t) for t in tasks]
         interrupted = False
         try:
-            if executor == "ray":
-                _ray(payloads, workers, address, done)
-            else:
-                _local(payloads, workers, done)
-        except KeyboardInterrupt:
+            # SIGINT, SIGTERM and SIGHUP (what `timeout` and CI cancellation send) stop the sweep as Ctrl-C does:
+            # the running tasks are stopped, the finished runs tabulated; a rerun resumes (tfservo.outputs)
+            with StopSignals() as own, (StopSignals.current() or own).raising():
+                if executor == "ray":
+                    _ray(payloads, workers, address, done)
+                else:
+                    _local(payloads, workers, done)
+        except KeyboardInterrupt:  # also tfservo.outputs.Interrupted, a signal
             interrupted = True
         except BaseException:  # a worker died: the finished runs are still tabulated, then the error goes on
             _write_table(build_table(sweep, runs, rows)[0], out / "results.parquet")
