@@ -26,8 +26,7 @@ S, V = kernels.SCALAR, kernels.VECTOR
 RNG = np.random.default_rng(20261214)
 #: SE(2) elements with angles on both sides of +-pi and near 0
 ELEMENTS = [
-    np.array(g)
-    for g in [(0.3, -0.7, 0.4), (-1.2, 0.5, 2.9), (0.8, 1.1, -3.05), (0.0, 0.0, 1e-9), (2.0, -0.1, -1.3)]
+    np.array(g) for g in [(0.3, -0.7, 0.4), (-1.2, 0.5, 2.9), (0.8, 1.1, -3.05), (0.0, 0.0, 1e-9), (2.0, -0.1, -1.3)]
 ]
 
 
@@ -139,10 +138,11 @@ def test_f_df_A_C_bar_transcribed(eps, eta):
         assert_close(tf.f(a), f, 1e-15)
         assert_close(kernels.tf_f(S, eps, eta, a), f, 1e-15)
         h = 1e-6
-        fd = (
-            np.array([eps * math.sin(a + h), eps**2 * eta / 4 * math.sin(2 * (a + h)), math.atan(eps * eta * math.cos(a + h))])
-            - np.array([eps * math.sin(a - h), eps**2 * eta / 4 * math.sin(2 * (a - h)), math.atan(eps * eta * math.cos(a - h))])
-        ) / (2 * h)
+
+        def f_of(x):
+            return np.array([eps * math.sin(x), eps**2 * eta / 4 * math.sin(2 * x), math.atan(eps * eta * math.cos(x))])
+
+        fd = (f_of(a + h) - f_of(a - h)) / (2 * h)
         assert_close(tf.df(a), fd, 1e-9)
         A = np.linalg.inv(X_oracle(f)) @ fd
         assert_close(tf.A(a), A, 1e-9)
@@ -202,7 +202,8 @@ def test_tf_command_against_transcribed_eq12(ff, alpha):
     assert_close([out.v1, out.v2, out.alpha_dot], want, 1e-12)
     assert_close(out.z_hat, z, 1e-12)
     assert out.alpha == alpha and not out.saturated
-    v = kernels.tf_command(V, tf.epsilon, tf.eta, tuple(K_FULL.ravel()), np.array([alpha]), g_hat[:, None], (c_r[:, None] if ff else None))
+    K = tuple(K_FULL.ravel())
+    v = kernels.tf_command(V, tf.epsilon, tf.eta, K, np.array([alpha]), g_hat[:, None], c_r[:, None] if ff else None)
     assert_close(np.array(v[:3])[:, 0], want, 1e-12)
 
 

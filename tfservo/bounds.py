@@ -29,6 +29,11 @@ Measured on the run, a consistency check only (no shipped scenario bounds a quan
 - ``gamma1_observed``: the run's max ||g_tilde|| / ||g|| after the settle time (Assumption IV.1's ratio where
   ||g|| >= 0.1 eps_f). It was called ``gamma1`` before; that name is refused with a pointer here.
 
+Reviewed references, stored from a reviewed run (:mod:`tfservo.golden`, ``scenarios/golden/NAME.json``, updated
+by ``tfservo check FILE --ci --update-golden``, which prints the diff): ``golden_max_norm_g_after``,
+``golden_final_norm_g``, ``golden_final_norm_zhat``, ... (:data:`tfservo.golden.REFERENCE_NAMES`), the value stored
+for the scenario's form (None without a stored entry, and the check fails).
+
 For example ``le: "bound_ideal + 1.0e-4"`` or ``le: prop41_prior``. Parsing is :func:`tfservo.expr.parse` without
 powers or function calls.
 """
@@ -40,11 +45,12 @@ import re
 from collections.abc import Mapping
 
 from . import expr
+from .golden import REFERENCE_NAMES
 
 #: The a-priori names (:func:`tfservo.theory.bound_names`), known before the run.
 PRIOR_NAMES = ("int_expK", "bound_ideal", "bound_lyapunov", "gamma1_prior", "delta1_prior", "prop41_prior")
 #: Every name a bound expression may use.
-NAMES = ("eps_f", "cr_max", "k", "eps_bar", *PRIOR_NAMES, "est_noise", "gamma1_observed")
+NAMES = ("eps_f", "cr_max", "k", "eps_bar", *PRIOR_NAMES, "est_noise", "gamma1_observed", *REFERENCE_NAMES)
 
 
 @functools.lru_cache(maxsize=256)

@@ -100,6 +100,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         out=Path(args.out) if args.out else None,
         record=args.record,
         overrides=args.set or [],
+        update_golden=args.update_golden,
     )
 
 
@@ -222,6 +223,11 @@ def _main(argv: list[str] | None) -> int:
     c.add_argument("--out", help="write each run's outputs under this directory")
     c.add_argument("--record", action="store_true", help="also write recording.rrd for each run")
     c.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override in every scenario")
+    c.add_argument(
+        "--update-golden",
+        action="store_true",
+        help="store each completed run as its golden entry (golden/NAME.json beside the file) and print what changed",
+    )
     c.set_defaults(func=cmd_check)
     a = sub.add_parser("analyze", help="the theory known before a run: analysis.json and analysis.png")
     a.add_argument("scenario")

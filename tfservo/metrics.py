@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import bounds, se2
+from . import bounds, golden, se2
 from .bounds import PRIOR_NAMES
 from .interfaces import Motion
 
@@ -118,9 +118,12 @@ def compute(
     }
 
 
-def run_checks(expect: Expect, m: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Evaluate an Expect block against metrics ``m``; one entry per expectation."""
-    env = m["theory"]
+def run_checks(
+    expect: Expect, m: Mapping[str, Any], references: Mapping[str, float | None] | None = None
+) -> list[dict[str, Any]]:
+    """Evaluate an Expect block against metrics ``m``; one entry per expectation. ``references``: the golden
+    reference values (``golden_*`` names, :func:`tfservo.golden.reference_env`) the bounds may use."""
+    env = {**m["theory"], **(references or {})}
     out = []
 
     def le(name: str, value: Any, bound_spec: float | str) -> None:
@@ -245,5 +248,7 @@ def run_metrics(
         "calibration": calibration.to_dict() if calibration is not None else None,
         "events": events,
     }
-    m["checks"] = run_checks(scn.expect, m) if len(t) else []
+    src = scn.golden_source
+    refs = golden.reference_env(src[0] if src else None, scn.name, src[1] if src else "full")
+    m["checks"] = run_checks(scn.expect, m, refs) if len(t) else []
     return m

@@ -21,6 +21,7 @@ from pydantic import (
     ConfigDict,
     Discriminator,
     Field,
+    PrivateAttr,
     Tag,
     TypeAdapter,
     ValidationError,
@@ -397,6 +398,15 @@ class Scenario(_Strict):
                     raise ValueError(f"camera.{key}: only the mujoco backend renders its camera")
         return self
 
+    #: (the file it was loaded from, "ci" or "full"): where its golden reference values are (tfservo.golden)
+    _golden_source: tuple[Path, str] | None = PrivateAttr(default=None)
+
+    @property
+    def golden_source(self) -> tuple[Path, str] | None:
+        """(scenario file, form) when loaded from a file by :func:`load`: the form is ``ci`` with ``ci=True``, else
+        ``full``. The ``golden_*`` bound names read that file's golden entry (:func:`tfservo.golden.reference_env`)."""
+        return self._golden_source
+
     def to_yaml(self) -> str:
         """The scenario after defaults and overrides, as YAML (itself a valid scenario file)."""
         data = self.model_dump(mode="json", exclude_none=False)
@@ -592,4 +602,6 @@ def load(path: Path | str, *, overrides: Sequence[str] = (), ci: bool = False) -
     ``overrides`` are 'section.key=value' strings; ScenarioError (one line naming the field) on bad input.
     """
     path = Path(path)
-    return from_dict(load_raw(path), overrides=overrides, ci=ci, source=str(path), base_dir=path.parent)
+    scn = from_dict(load_raw(path), overrides=overrides, ci=ci, source=str(path), base_dir=path.parent)
+    scn._golden_source = (path, "ci" if ci else "full")
+    return scn

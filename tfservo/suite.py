@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from . import scenario
+from . import golden, scenario
 from .api import run_scenario
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT = 0, 1, 2
@@ -45,8 +45,12 @@ def run_suite(
     record: bool = False,
     overrides: Sequence[str] = (),
     log: Callable[[str], None] = print,
+    update_golden: bool = False,
 ) -> int:
-    """Run every scenario of ``paths`` (files or directories), print a row each; exit code 0, 1 (a failure), 2."""
+    """Run every scenario of ``paths`` (files or directories), print a row each; exit code 0, 1 (a failure), 2.
+
+    Each completed run is compared with its golden entry (:func:`tfservo.golden.for_suite`; a moved value fails the
+    row); ``update_golden`` stores the runs as the new golden entries instead and prints what changed."""
     try:
         files = find_scenarios(paths)
         scns = [scenario.load(f, overrides=list(overrides), ci=ci) for f in files]
@@ -65,7 +69,8 @@ def run_suite(
     log(f"{'scenario':<{width}}  {'backend':<9} {'result':<6} {'wall_s':>7}  checks (value <= bound)")
     rows, n_fail = [], 0
     t_all = time.perf_counter()
-    for scn in scns:
+    for file, scn in zip(files, scns, strict=True):
+        res = None
         out_dir = out / scn.name if out is not None else None
         t0 = time.perf_counter()
         try:
@@ -79,12 +84,19 @@ def run_suite(
         passed = not err and bool(checks) and all(c["passed"] for c in checks)
         if not checks and not err:
             err = "no expect: block (nothing checked)"
+        gold = golden.for_suite(file, scn.name, ci=ci, overrides=overrides, result=res, update=update_golden)
+        passed = passed and not gold.failed
         n_fail += not passed
-        detail = "; ".join(_short(c) for c in checks) + (f"  [{err}]" if err else "")
+        detail = "; ".join(_short(c) for c in checks) + f"; {gold.summary()}" + (f"  [{err}]" if err else "")
         log(f"{scn.name:<{width}}  {scn.backend:<9} {'PASS' if passed else 'FAIL':<6} {wall:>7.1f}  {detail}")
         for c in checks:
             if not c["passed"]:
                 log(f"{'':<{width}}  -> FAILED {c['name']}: {c['value']} vs bound {c['bound']} ({c['bound_expr']})")
+        for d in gold.diffs:
+            log(f"{'':<{width}}  -> golden {d}")
+        if gold.failed:
+            accept = f"tfservo check {file}{' --ci' if ci else ''} --update-golden"
+            log(f"{'':<{width}}  -> review, then accept with: {accept}")
         rows.append(
             {
                 "scenario": scn.name,
@@ -93,6 +105,12 @@ def run_suite(
                 "wall_s": wall,
                 "error": err,
                 "checks": checks,
+                "golden": {
+                    "status": gold.status,
+                    "file": str(gold.path),
+                    "compared": gold.compared,
+                    "diffs": gold.diffs,
+                },
             }
         )
     log(f"{len(scns) - n_fail} passed, {n_fail} failed in {time.perf_counter() - t_all:.1f} s")
