@@ -422,3 +422,38 @@ def test_kinematic_world_integrates_the_unicycle_exactly():
     w.teleport(g_om0, -0.2)
     same_pose(w.g_om(), g_om0, 0.0)
     assert w.xi() == -0.2
+
+
+def test_defaults_of_the_laws():
+    """The documented defaults: no saturation, alpha(0) = 0, m* = 0; the rim limit alone with half_track = 0 bounds
+    |v1|."""
+    tf = TransverseFunction(0.3, 1.0)
+    g = np.array([0.4, 0.3, -0.2])
+    want, _ = vbar_oracle(tf, K_FULL, 0.0, g, None)
+    out = control.TFController(tf, K_FULL).command(g)
+    assert_close([out.v1, out.v2, out.alpha_dot], want, 1e-12)
+    assert control.Saturation().scale(50.0, -80.0) == 1.0
+    assert_close(control.Saturation(wheel_speed_max=0.5).scale(2.0, 3.0), 0.25, 1e-15)  # |v2| costs nothing
+    assert_close(control.PanTracker("track", 2.0).step(np.array([0.0, 0.1, 0.0]), 0.0, 0.3), 2.0 * 0.1 - 0.3, 1e-15)
+
+
+def test_make_tf_takes_the_worlds_actuator_limits():
+    """controller.kind tf: the box limits of the scenario and the rim-speed limit of the world's actuators."""
+    from types import SimpleNamespace
+
+    scn = scenario_with(controller={"epsilon": 0.2, "eta": 1.5, "K": [-1.0, -0.7, -0.4], "v1_max": 0.8})
+    lim = CommandLimits(wheel_radius=0.05, track_width=0.4, wheel_max_speed=12.0, pan_max_speed=3.0)
+    world = SimpleNamespace(command_limits=lambda: lim)
+    c = control.make_tf(SimpleNamespace(scenario=scn, world=world))  # type: ignore[arg-type]
+    assert (c.tf.epsilon, c.tf.eta, c.alpha) == (0.2, 1.5, 0.0)
+    assert_close(c.K, np.diag([-1.0, -0.7, -0.4]), 0.0)
+    sat = c.saturation
+    assert (sat.v1_max, sat.v2_max) == (0.8, None)
+    assert_close([sat.wheel_speed_max, sat.half_track], [0.05 * 12.0, 0.4 / 2], 1e-15)
+    assert control.make_tf(SimpleNamespace(scenario=scn, world=None)).saturation == control.Saturation(0.8, None)  # type: ignore[arg-type]
+
+
+def scenario_with(**sections):
+    from tfservo import scenario
+
+    return scenario.from_dict({"name": "laws", **sections})

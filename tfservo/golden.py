@@ -16,13 +16,15 @@ Tolerances (:data:`TOLERANCES`) are per backend:
   on one machine. Another CPU, libm or LAPACK changes results by a few ulps (1e-16 relative), which the
   exponentially stable loop (and the calibration's least squares, condition ~1e3) does not amplify past ~1e-12;
   so ``rtol = 1e-9`` (1000x that margin) and ``atol = 1e-9`` (m, rad: quantities that converge to 0).
-- ``mujoco``: MuJoCo is deterministic for one build, but the rendered camera's detections depend on the GL
-  back-end's rasterisation (EGL and OSMesa differ by ~0.1 px on a marker centre, the detection error's own
-  scale, 0.1-0.3 px). A signal error e_s moves the eq. (15) estimate by up to est_noise = ||J^-1|| sqrt(3) e_s,
-  a few cm at 0.1 px (tfservo/bounds.py), and the platform's poses and the norms follow it. So poses and norms
-  compare with ``atol = 0.05`` (m, rad; a sixth of eps_f = 0.3, the drift the scenarios' reviewed references
-  allow for the rendering pipeline) and detection errors with ``atol = 0.1`` px; the TF state alpha and the
-  velocity commands, which amplify that noise, are stored but not compared.
+- ``mujoco``: MuJoCo is deterministic for one build, and so is one GL implementation: on the CI machine EGL and
+  OSMesa both rasterise with Mesa's llvmpipe and give bit-identical runs (measured: 0 of the 53-58 stored values of
+  mujoco_fig4/fig5 changed between ``MUJOCO_GL=egl`` and ``osmesa``). Another rasteriser (a GPU driver, another
+  Mesa) anti-aliases the marker edges differently, which moves a detected centre by up to the detection error's
+  own scale (0.1-0.3 px against the exact projection). A signal error e_s moves the eq. (15) estimate by up to
+  est_noise = ||J^-1|| sqrt(3) e_s, a few cm at 0.1 px (tfservo/bounds.py), and the platform's poses and the
+  norms follow it. So poses and norms compare with ``atol = 0.05`` (m, rad; a sixth of eps_f = 0.3, the drift the
+  scenarios' reviewed references allow for the rendering pipeline) and detection errors with ``atol = 0.1`` px;
+  the TF state alpha, the velocity commands and the counts, which amplify that noise, are stored, not compared.
 """
 
 from __future__ import annotations
