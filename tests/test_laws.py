@@ -457,3 +457,70 @@ def scenario_with(**sections):
     from tfservo import scenario
 
     return scenario.from_dict({"name": "laws", **sections})
+
+
+# --------------------------------------------------------------------------------- estimators as the scenario builds them
+def _built(*sets):
+    import tfservo
+    from conftest import SCENARIOS
+
+    from tfservo import scenario
+
+    scn = scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=["recording.figure=false", *sets])
+    return tfservo.build(scn, log=lambda s: None)
+
+
+def test_model_free_jacobian_scale_multiplies_the_calibrated_jacobian():
+    """estimator.jacobian_scale = 2: the same calibration (same seed) with J_s_g doubled, and eq. (18) recomputed
+    for it against the model's Jacobian: ||I - (2 J)^-1 J_model||."""
+    from tfservo.calibration import model_jacobian
+
+    one, two = _built(), _built("estimator.jacobian_scale=2.0")
+    J1, J2 = one.estimator.calibration.J_s_g, two.estimator.calibration.J_s_g
+    assert_close(J2, 2.0 * J1, 1e-12)
+    J_model = model_jacobian(sensor.Geometry(), sensor.Intrinsics(640, 480, 90.0), "metric", 0.0)
+    assert_close(two.estimator.calibration.eq18, np.linalg.norm(np.eye(3) - np.linalg.solve(J2, J_model), 2), 1e-12)
+    assert abs(two.estimator.calibration.eq18 - 0.5) < 0.05  # J1 ~ J_model, so I - J_model / 2 J1 ~ I / 2
+
+
+def test_model_free_design_follows_the_camera_noise():
+    """A projection camera with noise_px > 0: the calibration is sized for that noise alone (no detection error:
+    it is not a rendered camera), as tfservo.calibration.design gives."""
+    from tfservo.calibration import design
+
+    sim = _built("camera.noise_px=0.5")
+    d = design(0.5, 0.0)
+    cal = sim.estimator.calibration
+    assert (cal.samples, cal.frames) == (d.samples, d.frames)
+    assert_close([cal.dg, cal.dxi], [d.dg, d.dxi], 0.0)
+    assert design(0.5, 0.12).dg != d.dg  # the detection error would change the design
+
+
+def test_model_based_estimator_geometry_from_the_scenario():
+    """estimator.model overrides the world's geometry and intrinsics field by field; unset fields are the world's."""
+    sim = _built("estimator.kind=model_based", "estimator.model.a=0.3", "estimator.model.fovx_deg=80")
+    est = sim.estimator
+    assert (est.model.a, est.model.b, est.model.d) == (0.3, 0.25, 0.51)
+    assert (est.intr.width, est.intr.fovx_deg) == (640, 80.0)
+    assert _built("estimator.kind=model_based").estimator.intr.fovx_deg == 90.0
+
+
+def test_model_free_needs_the_world_and_camera():
+    from types import SimpleNamespace
+
+    for world, camera in ((None, object()), (object(), None)):
+        with pytest.raises(ValueError, match="world and camera"):
+            estimators.make_model_free(SimpleNamespace(world=world, camera=camera))  # type: ignore[arg-type]
+
+
+def test_model_based_convergence_is_judged_by_the_residual():
+    """After max_iter steps without a step below tol, the estimate is accepted iff |phi_s(g) - s| < 1e-9: two Newton
+    steps from 1e-3 away reach ~1e-12 (accepted); one step does not (EstimationError)."""
+    intr = sensor.Intrinsics(640, 480, 90.0)
+    g_true, xi = np.array([0.3, -0.25, 0.2]), 0.15
+    s, _ = phi_s_oracle(g_true, xi)
+    est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=2, g_prev=g_true + 1e-3)
+    assert_close(est.estimate(s, xi), g_true, 1e-9)
+    one = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=1, g_prev=g_true + 1e-3)
+    with pytest.raises(estimators.EstimationError, match="converge"):
+        one.estimate(s, xi)
