@@ -459,11 +459,11 @@ def scenario_with(**sections):
     return scenario.from_dict({"name": "laws", **sections})
 
 
-# --------------------------------------------------------------------------------- estimators as the scenario builds them
+# ------------------------------------------------------------------------ estimators as the scenario builds them
 def _built(*sets):
-    import tfservo
     from conftest import SCENARIOS
 
+    import tfservo
     from tfservo import scenario
 
     scn = scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=["recording.figure=false", *sets])
