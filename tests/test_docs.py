@@ -62,6 +62,7 @@ MODULES = (
     "tfservo.figures",
     "tfservo.report",
     "tfservo.suite",
+    "tfservo.golden",
     "tfservo.cli",
     "tfservo.worlds",
     "tfservo.worlds.base",

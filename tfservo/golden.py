@@ -65,7 +65,7 @@ REFERENCE_NAMES = tuple("golden_" + m.replace(".value", "").replace(".", "_") fo
 
 @dataclass(frozen=True)
 class Tolerance:
-    """|current - stored| <= atol + rtol |stored| for the keys compared; ``skip``: stored but not compared."""
+    """``abs(current - stored) <= atol + rtol abs(stored)`` for the keys compared; ``skip``: stored, not compared."""
 
     rtol: float  #: relative tolerance
     atol: float  #: absolute tolerance (m, rad, or the metric's unit)
