@@ -524,3 +524,23 @@ def test_model_based_convergence_is_judged_by_the_residual():
     one = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=1, g_prev=g_true + 1e-3)
     with pytest.raises(estimators.EstimationError, match="converge"):
         one.estimate(s, xi)
+
+
+def test_model_free_refuses_a_jacobian_beyond_cond_1e12():
+    """eq. (15) needs J_s_g^-1: a condition number above 1e12 is refused, just below it is accepted."""
+    for cond, ok in ((1.5e12, False), (0.7e12, True)):
+        J = np.diag([1.0, 0.5, 1.0 / cond])
+        cal = Calibration(np.zeros(3), 0.0, J, np.zeros(3), 0.0, 10, "teleport")
+        if ok:
+            estimators.ModelFreeEstimator(cal)
+        else:
+            with pytest.raises(estimators.EstimationError, match="singular"):
+                estimators.ModelFreeEstimator(cal)
+
+
+def test_model_based_documented_defaults():
+    """At most 30 Gauss-Newton iterations, converged when a step is shorter than 1e-10 (m and rad), starting at
+    g = 0 (the scenario's estimator section passes its own; these are the API's)."""
+    est = estimators.ModelBasedEstimator(GEOM, sensor.Intrinsics(640, 480, 90.0), "metric")
+    assert (est.max_iter, est.tol) == (30, 1e-10)
+    assert_close(est.g_prev, np.zeros(3), 0.0)
