@@ -544,3 +544,32 @@ def test_model_based_documented_defaults():
     est = estimators.ModelBasedEstimator(GEOM, sensor.Intrinsics(640, 480, 90.0), "metric")
     assert (est.max_iter, est.tol) == (30, 1e-10)
     assert_close(est.g_prev, np.zeros(3), 0.0)
+
+
+def test_model_based_step_is_damped_to_half_a_unit():
+    """A Gauss-Newton step longer than 0.5 (m, rad) is shortened to 0.5 in the same direction (a far start cannot
+    jump past the camera)."""
+    intr = sensor.Intrinsics(640, 480, 90.0)
+    g_true, xi = np.array([0.3, -0.25, 0.2]), 0.15
+    s, _ = phi_s_oracle(g_true, xi)
+    est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=1)
+    g0 = np.array([-0.8, 0.6, -0.3])
+    g1, ok = est.invert(s, xi, g0)
+    assert not ok
+    assert_close(np.linalg.norm(g1 - g0), 0.5, 1e-12)
+    J, _ = sensor.jacobians(g0, xi, GEOM)
+    full = -np.linalg.solve(J, sensor.phi_s(g0, xi, GEOM) - s)  # the undamped Newton step
+    assert np.linalg.norm(full) > 0.5
+    assert_close(g1 - g0, 0.5 * full / np.linalg.norm(full), 1e-12)
+
+
+def test_model_based_acceptance_needs_every_residual_below_1e9():
+    """Without iterations left, a pose is accepted iff max_i |phi_s,i(g) - s_i| < 1e-9."""
+    intr = sensor.Intrinsics(640, 480, 90.0)
+    g, xi = np.array([0.3, -0.25, 0.2]), 0.15
+    s, _ = phi_s_oracle(g, xi)
+    est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=0)
+    assert est.invert(s, xi, g)[1]
+    assert est.invert(s + [0.0, 0.5e-9, 0.0], xi, g)[1]
+    assert not est.invert(s + [0.0, 1.5e-9, 0.0], xi, g)[1]  # one component off by 1.5e-9
+    assert not est.invert(s + [1e-3, 0.0, 1e-3], xi, g)[1]  # two components off, one exact
