@@ -573,3 +573,57 @@ def test_model_based_acceptance_needs_every_residual_below_1e9():
     assert est.invert(s + [0.0, 0.5e-9, 0.0], xi, g)[1]
     assert not est.invert(s + [0.0, 1.5e-9, 0.0], xi, g)[1]  # one component off by 1.5e-9
     assert not est.invert(s + [1e-3, 0.0, 1e-3], xi, g)[1]  # two components off, one exact
+
+
+def test_kinematic_reset_stops_the_held_command():
+    """reset() places the robot at rest: a command held before it does not move the robot after it."""
+    w = KinematicWorld(GEOM, _StillMotion())  # type: ignore[arg-type]
+    w.reset(np.zeros(3), np.zeros(3), 0.0)
+    w.apply(0.5, 0.4, 0.3)
+    w.advance(0.1)
+    g_om0 = np.array([1.0, -0.5, 0.2])
+    w.reset(np.zeros(3), g_om0, 0.25)
+    w.advance(0.2)
+    assert_close(w.g_om(), g_om0, 0.0)
+    assert (w.xi(), w.t) == (0.25, 0.2)
+
+
+@pytest.mark.parametrize(
+    ("backend_file", "sets", "detection"),
+    [
+        ("mujoco_fig4_pan_fixed_target.yaml", ["camera.noise_px=0.5"], True),  # rendered + noise: + DETECTION_PX
+        ("mujoco_fig4_pan_fixed_target.yaml", [], False),  # rendered, no noise: the section V sizes
+        ("mujoco_fig4_pan_fixed_target.yaml", ["camera.noise_px=0.5", "camera.sensor=projection"], False),
+        ("fig4_pan_fixed_target.yaml", ["camera.noise_px=0.5"], False),  # projection: the noise alone
+    ],
+)
+def test_model_free_design_for_a_rendered_camera(backend_file, sets, detection):
+    """The calibration is sized for the camera's noise, plus DETECTION_PX for a rendered camera (camera.sensor, by
+    default ``rendered`` on the mujoco backend) when noise is injected; checked on the scenario's choice alone (the
+    calibration itself runs through a kinematic world and camera, so nothing renders)."""
+    from types import SimpleNamespace
+
+    from conftest import SCENARIOS
+
+    from tfservo import scenario
+    from tfservo.build import geometry, intrinsics
+    from tfservo.calibration import DETECTION_PX, design
+
+    scn = scenario.load(SCENARIOS / backend_file, overrides=sets)
+    kin = _built(*[s for s in sets if "sensor" not in s])
+    ctx = SimpleNamespace(
+        scenario=scn,
+        world=kin.world,
+        camera=kin.camera,
+        geometry=geometry(scn),
+        intrinsics=intrinsics(scn),
+        rng=np.random.default_rng(0),
+        log=lambda s: None,
+        calibration=None,
+    )
+    kin.world.reset(np.zeros(3), np.zeros(3), 0.0)
+    estimators.make_model_free(ctx)  # type: ignore[arg-type]
+    c = scn.estimator.calibration
+    d = design(scn.camera.noise_px, DETECTION_PX if detection else 0.0, samples=c.samples, dg=c.dg, dxi=c.dxi)
+    assert (ctx.calibration.samples, ctx.calibration.frames) == (d.samples, d.frames)
+    assert_close([ctx.calibration.dg, ctx.calibration.dxi], [d.dg, d.dxi], 0.0)
