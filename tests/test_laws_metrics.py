@@ -94,10 +94,13 @@ def test_segments_half_open_and_the_theory_quantities():
     settle time); cr_max and eps_bar = eps_f + cr_max / k."""
     motion = SegmentsMotion.from_untils([(10, (0.2, 0.0, 0.0)), (20, (0.0, 0.3, 0.4))])
     t = np.arange(N) * DT
-    gx = np.select([t < 5, np.isclose(t, 10.0), t < 20, np.isclose(t, 20.0)], [0.9, 0.7, 0.2, 0.6], 0.1)
+    gx = np.select(
+        [t < 5, np.isclose(t, 10.0), t < 20, np.isclose(t, 20.0), np.isclose(t, 30.0)], [0.9, 0.7, 0.2, 0.6, 0.65], 0.1
+    )
     m = compute(traj(g_x=gx), motion=motion, t_settle=12.0, k=0.25)
     segs = [(s["t0"], s["t1"], s["max_norm_g"], s["max_norm_g_after_settle"]) for s in m["segments"]]
-    assert segs == [(0, 10, 0.9, None), (10, 20, 0.7, 0.2), (20, 30, 0.6, 0.6)]
+    # the last segment keeps the run's last sample (t = 30)
+    assert segs == [(0, 10, 0.9, None), (10, 20, 0.7, 0.2), (20, 30, 0.65, 0.65)]
     cr_max = math.hypot(0.3, 0.4)
     assert m["theory"]["cr_max"] == pytest.approx(cr_max, abs=1e-12)
     assert m["theory"]["eps_bar"] == pytest.approx(0.3 + cr_max / 0.25, abs=1e-12)
@@ -134,3 +137,32 @@ def test_checks_compare_with_the_bound():
     (c,) = metrics.run_checks(scenario.Expect(final_norm_g={"le": "eps_f - 0.3"}), {**m, "final_norm_g": 0.0})
     assert not c["passed"]
     assert metrics.est_noise(np.diag([2.0, 4.0, 5.0]), 0.01) == pytest.approx(0.5 * math.sqrt(3) * 0.01)
+
+
+def test_predicted_bound_and_defaults():
+    """predicted_bound = bound_ideal / (1 - gamma1_observed) when gamma1_observed < 1 (Proposition IV.1's form with
+    the observed ratio), None otherwise; eps_bar stands in for bound_ideal when none is given; est_noise defaults
+    to 0 (an exact sensor)."""
+    t = np.arange(N) * DT
+    gx, hx = 0.5 + 0.0 * t, 0.4 + 0.0 * t  # ratio 0.2
+    m = metrics.compute(
+        traj(g_x=gx, ghat_x=hx), eps_f=0.3, k=0.5, motion=STILL, duration=30.0, t_settle=10.0, bound_ideal=0.45
+    )
+    assert m["predicted_bound"] == pytest.approx(0.45 / (1 - 0.2), abs=1e-12)
+    assert compute(traj(g_x=gx, ghat_x=hx))["predicted_bound"] == pytest.approx(0.3 / 0.8, abs=1e-12)  # eps_bar
+    assert compute(traj(g_x=gx, ghat_x=-0.7 + 0.0 * t))["predicted_bound"] is None  # ratio 2.4 >= 1
+    assert compute(traj())["theory"]["est_noise"] == 0.0
+
+
+def test_run_metrics_of_a_short_run():
+    """metrics.json of a real (kinematic, 2 s) run: sim_s is the last row's time, the real-time factor sim_s / wall_s,
+    the checks evaluated with the golden references of the scenario's form."""
+    from conftest import SCENARIOS, run
+
+    scn = scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=["duration=2", "recording.figure=false"])
+    res = run(scn)
+    m = res.metrics
+    assert m["sim_s"] == pytest.approx(float(res.trajectory["t"][-1]), abs=1e-12)
+    assert m["sim_s"] == pytest.approx(2.0, abs=1.0 / 30)
+    assert m["real_time_factor"] == pytest.approx(m["sim_s"] / m["wall_s"], rel=1e-12)
+    assert [c["name"] for c in m["checks"]] == ["max_norm_g_after(t>=30)", "final_norm_zhat", "at_rest"]
