@@ -346,6 +346,8 @@ def test_intrinsics_closed_form():
     assert_close(intr60.half_fov_tan, math.tan(math.radians(30.0)), 1e-15)
     assert_close(intr60.to_pixels([0.1, -0.2]), [160.0 - intr60.fx * 0.1, 160.0 + intr60.fx * 0.2], 1e-12)
     assert_close(intr60.to_metric(intr60.to_pixels([0.1, -0.2])), [0.1, -0.2], 1e-15)
+    f = intr60.fx
+    assert_close(intr60.camera_matrix(), [[f, 0.0, 160.0], [0.0, f, 120.0], [0.0, 0.0, 1.0]], 1e-12)  # square pixels
 
 
 # ------------------------------------------------------------------------------------------------ estimators

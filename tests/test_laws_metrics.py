@@ -101,6 +101,7 @@ def test_segments_half_open_and_the_theory_quantities():
     segs = [(s["t0"], s["t1"], s["max_norm_g"], s["max_norm_g_after_settle"]) for s in m["segments"]]
     # the last segment keeps the run's last sample (t = 30)
     assert segs == [(0, 10, 0.9, None), (10, 20, 0.7, 0.2), (20, 30, 0.65, 0.65)]
+    assert [s["c_r"] for s in m["segments"]] == [[0.2, 0.0, 0.0], [0.0, 0.3, 0.4], [0.0, 0.0, 0.0]]
     cr_max = math.hypot(0.3, 0.4)
     assert m["theory"]["cr_max"] == pytest.approx(cr_max, abs=1e-12)
     assert m["theory"]["eps_bar"] == pytest.approx(0.3 + cr_max / 0.25, abs=1e-12)
@@ -114,7 +115,7 @@ def test_checks_compare_with_the_bound():
         "final_norm_g": 0.31,
         "final_norm_zhat": None,
         "at_rest": False,
-        "detection_error_px": {"median": 0.2, "max": 1.1},
+        "detection_error_px": {"median": 0.3, "max": 1.1},
         "segments": [],
     }
     exp = scenario.Expect(
@@ -122,7 +123,7 @@ def test_checks_compare_with_the_bound():
         final_norm_g={"le": "eps_f"},  # 0.31 > 0.3 fails
         final_norm_zhat={"le": 1.0},  # an undefined value fails
         at_rest=True,
-        detection_error_px={"median_le": 0.3, "max_le": 1.0},
+        detection_error_px={"median_le": 0.3, "max_le": 1.0},  # median == its limit passes
     )
     got = {c["name"]: c["passed"] for c in metrics.run_checks(exp, m)}
     assert got == {
@@ -150,7 +151,7 @@ def test_predicted_bound_and_defaults():
     )
     assert m["predicted_bound"] == pytest.approx(0.45 / (1 - 0.2), abs=1e-12)
     assert compute(traj(g_x=gx, ghat_x=hx))["predicted_bound"] == pytest.approx(0.3 / 0.8, abs=1e-12)  # eps_bar
-    assert compute(traj(g_x=gx, ghat_x=-0.7 + 0.0 * t))["predicted_bound"] is None  # ratio 2.4 >= 1
+    assert compute(traj(g_x=gx, ghat_x=-0.2 + 0.0 * t))["predicted_bound"] is None  # ratio 1.4 >= 1
     assert compute(traj())["theory"]["est_noise"] == 0.0
 
 
@@ -166,3 +167,12 @@ def test_run_metrics_of_a_short_run():
     assert m["sim_s"] == pytest.approx(2.0, abs=1.0 / 30)
     assert m["real_time_factor"] == pytest.approx(m["sim_s"] / m["wall_s"], rel=1e-12)
     assert [c["name"] for c in m["checks"]] == ["max_norm_g_after(t>=30)", "final_norm_zhat", "at_rest"]
+
+
+def test_rest_window_needs_five_seconds_of_run():
+    """at_rest is decided only when the run spans at least REST_WINDOW_S = 5 s (t[-1] - t[0], whatever t[0] is)."""
+    for t0, t1, decided in ((0.0, 5.0, True), (0.0, 4.9, False), (20.0, 24.9, False), (20.0, 25.0, True)):
+        t = np.linspace(t0, t1, 51)
+        tr = {c: np.zeros(len(t)) for c in COLUMNS} | {"t": t}
+        m = metrics.compute(tr, eps_f=0.3, k=0.5, motion=STILL, duration=t1, t_settle=t0)
+        assert m["at_rest"] is decided and (m["rest_excursion"] is not None) is decided, (t0, t1)
