@@ -167,6 +167,7 @@ def test_run_metrics_of_a_short_run():
     assert m["sim_s"] == pytest.approx(2.0, abs=1.0 / 30)
     assert m["real_time_factor"] == pytest.approx(m["sim_s"] / m["wall_s"], rel=1e-12)
     assert [c["name"] for c in m["checks"]] == ["max_norm_g_after(t>=30)", "final_norm_zhat", "at_rest"]
+    assert m["calibration"]["xi_star"] == 0.0 and m["calibration"]["source"] == "teleport"  # model_free: its J
 
 
 def test_rest_window_needs_five_seconds_of_run():
