@@ -555,14 +555,16 @@ def test_model_based_step_is_damped_to_half_a_unit():
     g_true, xi = np.array([0.3, -0.25, 0.2]), 0.15
     s, _ = phi_s_oracle(g_true, xi)
     est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=1)
-    g0 = np.array([-0.8, 0.6, -0.3])
-    g1, ok = est.invert(s, xi, g0)
-    assert not ok
-    assert_close(np.linalg.norm(g1 - g0), 0.5, 1e-12)
-    J, _ = sensor.jacobians(g0, xi, GEOM)
-    full = -np.linalg.solve(J, sensor.phi_s(g0, xi, GEOM) - s)  # the undamped Newton step
-    assert np.linalg.norm(full) > 0.5
-    assert_close(g1 - g0, 0.5 * full / np.linalg.norm(full), 1e-12)
+    lengths = []
+    for g0 in (np.array([-0.8, 0.6, -0.3]), g_true + [0.45, 0.3, 0.2], g_true + [0.2, -0.1, 0.1]):
+        J, _ = sensor.jacobians(g0, xi, GEOM)
+        full = -np.linalg.solve(J, sensor.phi_s(g0, xi, GEOM) - s)  # the undamped Newton step
+        n = np.linalg.norm(full)
+        lengths.append(n)
+        g1, ok = est.invert(s, xi, g0)
+        assert not ok
+        assert_close(g1 - g0, full * min(1.0, 0.5 / n), 1e-12)
+    assert lengths[0] > 1.0 and 0.5 < lengths[1] < 1.0 and lengths[2] < 0.5  # damped, damped, not damped
 
 
 def test_model_based_acceptance_needs_every_residual_below_1e9():
@@ -629,3 +631,19 @@ def test_model_free_design_for_a_rendered_camera(backend_file, sets, detection):
     d = design(scn.camera.noise_px, DETECTION_PX if detection else 0.0, samples=c.samples, dg=c.dg, dxi=c.dxi)
     assert (ctx.calibration.samples, ctx.calibration.frames) == (d.samples, d.frames)
     assert_close([ctx.calibration.dg, ctx.calibration.dxi], [d.dg, d.dxi], 0.0)
+
+
+def test_transversality_limits():
+    """eq. (10) is refused for epsilon <= 0 or eta <= 0 (naming the condition), and when C_bar(alpha) comes closer
+    to singular than sigma_min = 1e-6 (here sigma_min ~ eps^2 eta / 2: 1.5e-6 is accepted, 0.8e-6 refused)."""
+    from tfservo.transverse import NotTransverseError
+
+    assert (TransverseFunction().epsilon, TransverseFunction().eta) == (0.3, 1.0)
+    for eps, eta in ((0.0, 1.0), (0.3, 0.0), (-0.1, 1.0)):
+        with pytest.raises(NotTransverseError, match="only for epsilon > 0 and eta > 0"):
+            TransverseFunction(eps, eta)
+    ok = TransverseFunction(1e-3, 3.0)
+    dense = min(np.linalg.svd(ok.C_bar(a), compute_uv=False)[-1] for a in np.linspace(-math.pi, math.pi, 2001))
+    assert 1.2e-6 < dense < 1.8e-6
+    with pytest.raises(NotTransverseError, match="singular"):
+        TransverseFunction(1e-3, 1.6)
