@@ -151,15 +151,15 @@ def test_f_df_A_C_bar_transcribed(eps, eta):
         assert_close(tf.C_bar(a), C_bar, 1e-9)
 
 
-def test_eps_f_and_sigma_min_closed_forms():
-    """For eta = 1, eps = 0.3: ||f|| is maximal where its alpha-derivative vanishes (dense search of the transcribed
-    formula); sigma_min of C_bar is the smallest singular value over alpha of the transcribed matrix."""
-    eps, eta = 0.3, 1.0
+@pytest.mark.parametrize(("eps", "eta"), [(0.3, 1.0), (0.15, 2.5), (0.5, 0.5), (0.8, 1.7), (0.05, 3.0)])
+def test_eps_f_and_sigma_min_closed_forms(eps, eta):
+    """eps_f = max ||f(alpha)||: a dense search (4e5 points, error ~1e-11) of the transcribed formula; sigma_min of
+    C_bar is the smallest singular value over alpha of the transcribed matrix."""
     a = np.linspace(-math.pi, math.pi, 400001)
     f = np.stack([eps * np.sin(a), eps**2 * eta / 4 * np.sin(2 * a), np.arctan(eps * eta * np.cos(a))], -1)
     tf = TransverseFunction(eps, eta)
     assert_close(tf.eps_f, np.sqrt((f**2).sum(-1)).max(), 1e-10)
-    smin = min(np.linalg.svd(tf.C_bar(x), compute_uv=False)[-1] for x in np.linspace(-math.pi, math.pi, 2001))
+    smin = np.linalg.svd(tf.C_bar(np.linspace(-math.pi, math.pi, 20001)), compute_uv=False)[:, -1].min()
     assert_close(tf.sigma_min, smin, 1e-6)
 
 
@@ -643,7 +643,7 @@ def test_transversality_limits():
         with pytest.raises(NotTransverseError, match="only for epsilon > 0 and eta > 0"):
             TransverseFunction(eps, eta)
     ok = TransverseFunction(1e-3, 3.0)
-    dense = min(np.linalg.svd(ok.C_bar(a), compute_uv=False)[-1] for a in np.linspace(-math.pi, math.pi, 2001))
+    dense = np.linalg.svd(ok.C_bar(np.linspace(-math.pi, math.pi, 2001)), compute_uv=False)[:, -1].min()
     assert 1.2e-6 < dense < 1.8e-6
     with pytest.raises(NotTransverseError, match="singular"):
         TransverseFunction(1e-3, 1.6)
