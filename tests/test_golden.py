@@ -8,6 +8,7 @@ import pytest
 import yaml
 from conftest import SCENARIOS
 
+import tfservo
 from tfservo import bounds, golden
 from tfservo.suite import run_suite
 
@@ -147,3 +148,10 @@ def test_golden_values_as_bound_names(short_scenario):
         short_scenario.write_text(yaml.safe_dump(data))
         lines.clear()
         assert _suite(short_scenario, lines) == rc, "\n".join(lines)
+    # the loaded scenario carries the number (scenario.resolved.yaml records the bound as checked)
+    scn = tfservo.load_scenario(short_scenario, ci=True)
+    assert scn.expect.max_norm_g_after.le == f"{env['golden_max_norm_g_after']!r} + 1.0e-6"
+    # without a stored entry for the form the name stays, and the check fails instead of passing
+    full = tfservo.build(tfservo.load_scenario(short_scenario), log=lambda s: None).run()
+    (c,) = full.checks
+    assert c["bound_expr"] == "golden_max_norm_g_after + 1.0e-6" and not c["passed"]

@@ -8,7 +8,8 @@ the runs that completed and prints every value that moved: that diff is what a r
 
 The same stored values are the "reviewed reference" of an ``expect:`` bound: a bound expression may name
 ``golden_<metric>`` (:data:`REFERENCE_NAMES`), the value this file holds for the scenario's form, e.g.
-``max_norm_g_after: {t: 20, le: "golden_max_norm_g_after + 0.1"}`` (:func:`reference_env`).
+``max_norm_g_after: {t: 20, le: "golden_max_norm_g_after + 0.1"}``; :func:`tfservo.scenario.load` puts the number
+in (:func:`resolve_references`), so ``scenario.resolved.yaml`` records the bound as checked.
 
 Tolerances (:data:`TOLERANCES`) are per backend:
 
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -245,6 +247,34 @@ def check_run(
         return Outcome("missing", path)
     diffs, n = compare(stored, current, tol)
     return Outcome("moved" if diffs else "match", path, diffs, n)
+
+
+def resolve_references(data: dict[str, Any], scenario_file: Path, form: str) -> dict[str, Any]:
+    """A scenario mapping with each ``golden_<metric>`` name in its ``expect:`` bounds (and, for the ``ci`` form, its
+    ``ci: expect:`` bounds) replaced by the value stored for ``form``, so the resolved scenario records the number it
+    was checked against. A name without a stored value stays: its check fails (:func:`tfservo.metrics.run_checks`
+    evaluates an unknown name as no bound)."""
+    name = data.get("name")
+    blocks = [data.get("expect")]
+    if form == "ci" and isinstance(data.get("ci"), dict):
+        blocks.append(data["ci"].get("expect"))
+    if not isinstance(name, str) or not any(isinstance(b, dict) for b in blocks):
+        return data
+    env = {k: v for k, v in reference_env(scenario_file, name, form).items() if v is not None}
+
+    def sub(v: Any) -> Any:
+        if isinstance(v, str):
+            return re.sub(r"\bgolden_[a-z0-9_]+\b", lambda m: repr(env[m[0]]) if m[0] in env else m[0], v)
+        if isinstance(v, dict):
+            return {k: sub(x) for k, x in v.items()}
+        return v
+
+    out = dict(data)
+    if isinstance(out.get("expect"), dict):
+        out["expect"] = sub(out["expect"])
+    if form == "ci" and isinstance(out.get("ci"), dict) and isinstance(out["ci"].get("expect"), dict):
+        out["ci"] = {**out["ci"], "expect": sub(out["ci"]["expect"])}
+    return out
 
 
 def reference_env(scenario_file: Path | None, name: str, form: str) -> dict[str, float | None]:

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import bounds, golden, se2
+from . import bounds, se2
 from .bounds import PRIOR_NAMES
 from .interfaces import Motion
 
@@ -118,12 +118,9 @@ def compute(
     }
 
 
-def run_checks(
-    expect: Expect, m: Mapping[str, Any], references: Mapping[str, float | None] | None = None
-) -> list[dict[str, Any]]:
-    """Evaluate an Expect block against metrics ``m``; one entry per expectation. ``references``: the golden
-    reference values (``golden_*`` names, :func:`tfservo.golden.reference_env`) the bounds may use."""
-    env = {**m["theory"], **(references or {})}
+def run_checks(expect: Expect, m: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Evaluate an Expect block against metrics ``m``; one entry per expectation."""
+    env = m["theory"]
     out = []
 
     def le(name: str, value: Any, bound_spec: float | str) -> None:
@@ -248,7 +245,5 @@ def run_metrics(
         "calibration": calibration.to_dict() if calibration is not None else None,
         "events": events,
     }
-    src = scn.golden_source
-    refs = golden.reference_env(src[0] if src else None, scn.name, src[1] if src else "full")
-    m["checks"] = run_checks(scn.expect, m, refs) if len(t) else []
+    m["checks"] = run_checks(scn.expect, m) if len(t) else []
     return m

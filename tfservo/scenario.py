@@ -21,7 +21,6 @@ from pydantic import (
     ConfigDict,
     Discriminator,
     Field,
-    PrivateAttr,
     Tag,
     TypeAdapter,
     ValidationError,
@@ -29,7 +28,7 @@ from pydantic import (
     model_validator,
 )
 
-from . import bounds, expr
+from . import bounds, expr, golden
 from .registry import REGISTRY
 from .worlds.physics import PhysicsParams
 
@@ -398,15 +397,6 @@ class Scenario(_Strict):
                     raise ValueError(f"camera.{key}: only the mujoco backend renders its camera")
         return self
 
-    #: (the file it was loaded from, "ci" or "full"): where its golden reference values are (tfservo.golden)
-    _golden_source: tuple[Path, str] | None = PrivateAttr(default=None)
-
-    @property
-    def golden_source(self) -> tuple[Path, str] | None:
-        """(scenario file, form) when loaded from a file by :func:`load`: the form is ``ci`` with ``ci=True``, else
-        ``full``. The ``golden_*`` bound names read that file's golden entry (:func:`tfservo.golden.reference_env`)."""
-        return self._golden_source
-
     def to_yaml(self) -> str:
         """The scenario after defaults and overrides, as YAML (itself a valid scenario file)."""
         data = self.model_dump(mode="json", exclude_none=False)
@@ -597,11 +587,11 @@ def from_dict(
 
 
 def load(path: Path | str, *, overrides: Sequence[str] = (), ci: bool = False) -> Scenario:
-    """Read a scenario file, merge its ci block (if ``ci``), apply ``--set`` style overrides, validate.
+    """Read a scenario file, merge its ci block (if ``ci``), apply ``--set`` style overrides, validate. ``golden_*``
+    names in its ``expect:`` bounds become the values stored for this form (:func:`tfservo.golden.resolve_references`).
 
     ``overrides`` are 'section.key=value' strings; ScenarioError (one line naming the field) on bad input.
     """
     path = Path(path)
-    scn = from_dict(load_raw(path), overrides=overrides, ci=ci, source=str(path), base_dir=path.parent)
-    scn._golden_source = (path, "ci" if ci else "full")
-    return scn
+    data = golden.resolve_references(load_raw(path), path, "ci" if ci else "full")
+    return from_dict(data, overrides=overrides, ci=ci, source=str(path), base_dir=path.parent)
