@@ -151,11 +151,13 @@ def test_f_df_A_C_bar_transcribed(eps, eta):
         assert_close(tf.C_bar(a), C_bar, 1e-9)
 
 
-@pytest.mark.parametrize(("eps", "eta"), [(0.3, 1.0), (0.15, 2.5), (0.5, 0.5), (0.8, 1.7), (0.05, 3.0)])
+# ||f||^2 is even in alpha and in alpha -> pi - alpha, so its maximum is often at 0 or +-pi/2 (points of any grid);
+# (1.5, 2) and (2, 1) have it inside a grid cell (-128.71 and -117.70 deg), left of the nearest 0.5-deg grid point.
+@pytest.mark.parametrize(("eps", "eta"), [(0.3, 1.0), (0.15, 2.5), (0.8, 1.7), (1.5, 2.0), (2.0, 1.0)])
 def test_eps_f_and_sigma_min_closed_forms(eps, eta):
-    """eps_f = max ||f(alpha)||: a dense search (4e5 points, error ~1e-11) of the transcribed formula; sigma_min of
+    """eps_f = max ||f(alpha)||: a dense search (1e6 points, error < 1e-10) of the transcribed formula; sigma_min of
     C_bar is the smallest singular value over alpha of the transcribed matrix."""
-    a = np.linspace(-math.pi, math.pi, 400001)
+    a = np.linspace(-math.pi, math.pi, 1000001)
     f = np.stack([eps * np.sin(a), eps**2 * eta / 4 * np.sin(2 * a), np.arctan(eps * eta * np.cos(a))], -1)
     tf = TransverseFunction(eps, eta)
     assert_close(tf.eps_f, np.sqrt((f**2).sum(-1)).max(), 1e-10)
