@@ -66,6 +66,7 @@ MODULES = (
     "tfservo.runinfo",
     "tfservo.suite",
     "tfservo.outputs",
+    "tfservo.golden",
     "tfservo.cli",
     "tfservo.worlds",
     "tfservo.worlds.base",

@@ -262,6 +262,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         record=args.record,
         overrides=args.set or [],
         strict=args.strict,
+        update_golden=args.update_golden,
     )
 
 
@@ -420,6 +421,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--record", action="store_true", help="also write recording.rrd for each run")
     c.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override in every scenario")
     c.add_argument("--strict", action="store_true", help="a check not evaluated fails its scenario too")
+    c.add_argument(
+        "--update-golden",
+        action="store_true",
+        help="store each completed run as its golden entry (golden/NAME.json beside the file) and print what changed",
+    )
     c.set_defaults(func=cmd_check)
     a = sub.add_parser(
         "analyze", parents=[common], help="the theory known before a run: analysis.json and analysis.png"

@@ -30,7 +30,7 @@ from pydantic import (
     model_validator,
 )
 
-from . import bounds, expr, yamlio
+from . import bounds, expr, golden, yamlio
 from .faults import Faults
 from .registry import REGISTRY
 from .worlds.physics import PhysicsParams
@@ -770,9 +770,11 @@ def from_dict(
 
 
 def load(path: Path | str, *, overrides: Sequence[str] = (), ci: bool = False) -> Scenario:
-    """Read a scenario file, merge its ci block (if ``ci``), apply ``--set`` style overrides, validate.
+    """Read a scenario file, merge its ci block (if ``ci``), apply ``--set`` style overrides, validate. ``golden_*``
+    names in its ``expect:`` bounds become the values stored for this form (:func:`tfservo.golden.resolve_references`).
 
     ``overrides`` are 'section.key=value' strings; ScenarioError (one line naming the field) on bad input.
     """
     path = Path(path)
-    return from_dict(load_raw(path), overrides=overrides, ci=ci, source=str(path), base_dir=path.parent)
+    data = golden.resolve_references(load_raw(path), path, "ci" if ci else "full")
+    return from_dict(data, overrides=overrides, ci=ci, source=str(path), base_dir=path.parent)

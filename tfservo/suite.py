@@ -12,6 +12,11 @@ not be written); ``interrupted``; ``not_run`` (the suite was stopped before it).
 or the suite was interrupted, else 1 if a bound failed, else 2 if a file was invalid, else 0. ``check.json`` (under
 ``out``) is rewritten after every row, so a stopped suite leaves the rows so far. One SIGINT (Ctrl-C), SIGTERM or
 SIGHUP stops the whole suite: the current run stops cleanly with its outputs, the rest are ``not_run``.
+
+Each completed run is also compared with its golden entry (:func:`tfservo.golden.for_suite`: the trajectory at a
+few fixed times and the key metrics, ``golden/NAME.json`` beside the file); a value that moved beyond its
+tolerance fails the row (status ``fail``) even when every bound holds. ``update_golden`` stores the runs as the new
+golden entries instead and prints what changed (``tfservo check scenarios/ --ci --update-golden``).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import scenario
+from . import golden, scenario
 from .api import run_scenario
 from .build import BuildError
 from .metrics import FAIL, NOT_EVALUATED, check_status, checks_ok, count_statuses, unevaluable_checks
@@ -75,6 +80,7 @@ class Row:
     wall_s: float = 0.0
     error: str | None = None
     checks: list[dict[str, Any]] = field(default_factory=list)
+    golden: golden.Outcome | None = None  #: the golden comparison (None: the run did not get that far)
 
     @property
     def passed(self) -> bool:
@@ -93,6 +99,14 @@ class Row:
             "error": self.error,
             "checks_count": count_statuses(self.checks),
             "checks": self.checks,
+            "golden": None
+            if self.golden is None
+            else {
+                "status": self.golden.status,
+                "file": str(self.golden.path),
+                "compared": self.golden.compared,
+                "diffs": self.golden.diffs,
+            },
         }
 
 
@@ -116,13 +130,14 @@ def run_suite(
     overrides: Sequence[str] = (),
     strict: bool = False,
     log: Callable[[str], None] = print,
+    update_golden: bool = False,
 ) -> int:
     """Validate then run every scenario of ``paths`` (files or directories), print a row each; the exit code
     (module docstring). ``out``: each run's outputs under ``out/<name>/`` and ``out/check.json``; ``strict``: a
-    check not evaluated fails its scenario."""
+    check not evaluated fails its scenario; ``update_golden``: store each completed run as its golden entry."""
     with StopSignals() as own:
         stop = StopSignals.current() or own
-        return _run_suite(paths, ci, out, record, overrides, strict, log, stop)
+        return _run_suite(paths, ci, out, record, overrides, strict, log, stop, update_golden)
 
 
 def _run_suite(
@@ -134,6 +149,7 @@ def _run_suite(
     strict: bool,
     log: Callable[[str], None],
     stop: StopSignals,
+    update_golden: bool = False,
 ) -> int:
     files, missing = find_scenarios(paths)
     rows: list[Row] = [
@@ -174,15 +190,20 @@ def _run_suite(
             continue
         for line in unevaluable_checks(scn.expect, scn.duration):
             log(f"{scn.name}: warning: check not evaluable, {line}")
-        row = _run_one(f, scn, out, record, strict)
+        row = _run_one(f, scn, out, record, strict, ci=ci, overrides=overrides, update_golden=update_golden)
         rows.append(row)
-        detail = "; ".join(_short(c) for c in row.checks) + (f"  [{row.error}]" if row.error else "")
+        gold = f"; {row.golden.summary()}" if row.golden is not None else ""
+        detail = "; ".join(_short(c) for c in row.checks) + gold + (f"  [{row.error}]" if row.error else "")
         log(f"{scn.name:<{width}}  {scn.backend:<9} {row.status.upper():<11} {row.wall_s:>7.1f}  {detail}")
         for c in row.checks:
             if check_status(c) == FAIL:
                 log(f"{'':<{width}}  -> FAILED {c['name']}: {c['value']} vs bound {c['bound']} ({c['bound_expr']})")
             elif check_status(c) == NOT_EVALUATED:
                 log(f"{'':<{width}}  -> NOT EVALUATED {c['name']}: {c.get('reason')}")
+        for d in row.golden.diffs if row.golden is not None else []:
+            log(f"{'':<{width}}  -> golden {d}")
+        if row.golden is not None and row.golden.failed:
+            log(f"{'':<{width}}  -> review, then accept with: tfservo check {f}{' --ci' if ci else ''} --update-golden")
         _write_check(out, rows, interrupted=stop.requested)
     counts = {s: sum(r.status == s for r in rows) for s in STATUS_EXIT}
     summary = ", ".join(f"{n} {s.replace('_', ' ')}" for s, n in counts.items() if n and s not in ("pass", "fail"))
@@ -198,7 +219,17 @@ def _run_suite(
     return exit_code(rows, stop.requested)
 
 
-def _run_one(f: Path, scn: scenario.Scenario, out: Path | None, record: bool, strict: bool) -> Row:
+def _run_one(
+    f: Path,
+    scn: scenario.Scenario,
+    out: Path | None,
+    record: bool,
+    strict: bool,
+    *,
+    ci: bool = False,
+    overrides: Sequence[str] = (),
+    update_golden: bool = False,
+) -> Row:
     out_dir = out / scn.name if out is not None else None
     t0 = time.perf_counter()
     row = Row(scn.name, str(f), "pass", scn.backend)
@@ -218,6 +249,11 @@ def _run_one(f: Path, scn: scenario.Scenario, out: Path | None, record: bool, st
             row.status, row.error = "fail", "no expect: block (nothing checked)"
         elif not checks_ok(row.checks, strict=strict):
             row.status = "fail"
+        if row.status in ("pass", "fail"):  # a completed run: its golden entry (compared, or stored on update)
+            row.golden = golden.for_suite(f, scn.name, ci=ci, overrides=overrides, result=res, update=update_golden)
+            if row.golden.failed:
+                row.status = "fail"
+                row.error = row.error or row.golden.summary()
     row.wall_s = time.perf_counter() - t0
     return row
 
