@@ -115,13 +115,14 @@ def test_checks_compare_with_the_bound():
         "final_norm_g": 0.31,
         "final_norm_zhat": None,
         "at_rest": False,
+        "rest_excursion": 0.05,  # measured (a run longer than the rest window), above REST_RADIUS
         "detection_error_px": {"median": 0.3, "max": 1.1},
         "segments": [],
     }
     exp = scenario.Expect(
         max_norm_g_after={"t": 12, "le": "eps_f"},  # value == bound passes (<=)
         final_norm_g={"le": "eps_f"},  # 0.31 > 0.3 fails
-        final_norm_zhat={"le": 1.0},  # an undefined value fails
+        final_norm_zhat={"le": 1.0},  # a value the run did not measure is not evaluated (passed None)
         at_rest=True,
         detection_error_px={"median_le": 0.3, "max_le": 1.0},  # median == its limit passes
     )
@@ -129,7 +130,7 @@ def test_checks_compare_with_the_bound():
     assert got == {
         "max_norm_g_after(t>=12)": True,
         "final_norm_g": False,
-        "final_norm_zhat": False,
+        "final_norm_zhat": None,
         "at_rest": False,
         "detection_error_px.median": True,
         "detection_error_px.max": False,
