@@ -210,10 +210,10 @@ def _read(path: Path) -> dict[str, Any]:
 
 
 def _write(path: Path, data: Mapping[str, Any]) -> None:
+    from .outputs import write_text_atomic
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True, allow_nan=False) + "\n")
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(data, indent=1, sort_keys=True, allow_nan=False) + "\n")
 
 
 def check_run(
@@ -259,6 +259,8 @@ def resolve_references(data: dict[str, Any], scenario_file: Path, form: str) -> 
     if form == "ci" and isinstance(data.get("ci"), dict):
         blocks.append(data["ci"].get("expect"))
     if not isinstance(name, str) or not any(isinstance(b, dict) for b in blocks):
+        return data
+    if "golden_" not in json.dumps(blocks, default=str):  # no reference named: the golden file is not read
         return data
     env = {k: v for k, v in reference_env(scenario_file, name, form).items() if v is not None}
 

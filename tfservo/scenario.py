@@ -776,5 +776,9 @@ def load(path: Path | str, *, overrides: Sequence[str] = (), ci: bool = False) -
     ``overrides`` are 'section.key=value' strings; ScenarioError (one line naming the field) on bad input.
     """
     path = Path(path)
-    data = golden.resolve_references(load_raw(path), path, "ci" if ci else "full")
+    raw = load_raw(path)
+    try:
+        data = golden.resolve_references(raw, path, "ci" if ci else "full")
+    except ValueError as e:  # a golden file the expect: block names is unreadable: bad input, before the run
+        raise ScenarioError(f"{path}: {e}") from None
     return from_dict(data, overrides=overrides, ci=ci, source=str(path), base_dir=path.parent)
