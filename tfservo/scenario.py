@@ -261,7 +261,7 @@ class CalibrationSpec(_Strict):
     #: with pixel noise
     dg: PosFloat | Literal["auto"] = "auto"
     dxi: PosFloat | Literal["auto"] = "auto"  #: half range of Delta xi (rad); ``auto``: as dg
-    #: frames averaged per displaced pose (s* averages 4x as many); ``auto``: 1, or ceil((noise_px / 0.1)^2)
+    #: frames averaged per displaced pose (s* averages 4x as many); ``auto``: 1, or ceil((noise_px / 0.1)^2) up to 64
     frames: Annotated[int, Field(ge=1)] | Literal["auto"] = "auto"
     #: antithetic pairs (Delta, -Delta), whose second-order terms cancel in the fit; ``auto``: on with pixel noise
     pairs: bool | Literal["auto"] = "auto"
