@@ -11,7 +11,7 @@ import pytest
 from conftest import assert_close
 from test_vision import SYNTH_MAX_PX, _disk_image
 
-from tfservo.vision import DetectorParams, MarkerTracker, detect_markers
+from tfservo.vision import DetectorParams, MarkerTracker, detect_markers, dominance
 
 
 def test_tracker_follows_moving_markers_in_their_rois():
@@ -139,3 +139,178 @@ def test_tracker_marker_predicted_past_the_right_edge():
     assert list(det.valid) == [True, False, True]
     assert_close(det.uv[[0, 2]], [[30.0, 40.0], [60.0, 50.0]], SYNTH_MAX_PX)
     assert tr.roi_detections == roi_before + 2
+
+
+def _axis_ratio_and_centre(img):
+    """The oracle of the elongation test, from pixel sums: sqrt of the ratio of the weighted covariance's
+    eigenvalues (numpy.linalg.eigh), each less the 1/12 px^2 of pixelisation, and the weighted centroid (pixel
+    centres at integer + 0.5) [px]."""
+    floor = DetectorParams().weight_floor
+    rgb = img.astype(float)
+    w = np.clip(rgb[..., 0] - np.maximum(rgb[..., 1], rgb[..., 2]), 0.0, None)
+    w[w < floor] = 0.0
+    ys, xs = np.nonzero(w)
+    wt = w[ys, xs] / w[ys, xs].sum()
+    p = np.stack([xs, ys], 1).astype(float)
+    centre = wt @ p
+    d = p - centre
+    lam = np.linalg.eigvalsh((wt[:, None] * d).T @ d)
+    return math.sqrt((lam[1] - 1.0 / 12.0) / (lam[0] - 1.0 / 12.0)), centre + 0.5
+
+
+@pytest.mark.parametrize(
+    "a, b, angle, fx",
+    [
+        (9.0, 5.0, 0.6, None),  # no fx: the limit is the margin itself
+        (9.0, 5.0, 2.0, 25.0),  # off the principal point, fx 25 px: the sphere's radial elongation sqrt(1 + x^2 + y^2)
+        (3.0, 1.1, -0.4, 25.0),  # a small blob (area < small_blob_px): the small-blob margin applies
+    ],
+)
+def test_elongation_limit_is_the_covariance_axis_ratio(a, b, angle, fx):
+    """A rotated ellipse (semi-axes a, b [px]) off the image centre: the detector refuses it when its margin is
+    just below the oracle's axis ratio / the sphere's expected elongation (from the centroid and fx), and accepts
+    it just above (the skewness test lifted). A wrong eigenvalue (determinant, discriminant, the 1/12 of
+    pixelisation) or a wrong expected elongation moves the limit by far more than 1e-6."""
+    h, w = 60, 80
+    u, v = 52.3, 21.6
+    c, s = math.cos(angle), math.sin(angle)
+
+    def inside(x, y):
+        p, q = c * (x - u) + s * (y - v), -s * (x - u) + c * (y - v)
+        return (p / a) ** 2 + (q / b) ** 2 <= 1.0
+
+    img = _shape_image(h, w, inside)
+    ratio, (cu, cv) = _axis_ratio_and_centre(img)
+    expected = 1.0 if fx is None else math.sqrt(1.0 + ((cu - w / 2) / fx) ** 2 + ((cv - h / 2) / fx) ** 2)
+    small = a * b < 15.0 / math.pi
+    assert ratio > 1.5 and (fx is None or expected > 1.05)
+    for factor, valid in ((1.0 - 1e-6, False), (1.0 + 1e-6, True)):
+        margin = ratio / expected * factor
+        kw = {"small_elongation_margin": margin} if small else {"elongation_margin": margin}
+        params = DetectorParams(max_skewness=math.inf, **kw)
+        det = detect_markers(img, fx=fx, params=params)
+        assert det.valid[0] == valid, (a, b, fx, ratio, expected, factor)
+        assert (det.area_px[0] < params.small_blob_px) == small
+
+
+@pytest.mark.parametrize("side", ["left", "right", "top", "bottom"])
+def test_border_rule_is_exact_to_the_pixel(side):
+    """A 6 x 6 px red square (no shape to refuse): valid when its outermost pixel is the second from that image
+    edge (``border_px`` = 1 px of margin), clipped (invalid) when it is the edge pixel itself."""
+    h, w, b = 40, 50, DetectorParams().border_px
+    assert b == 1
+    for gap, valid in ((b, True), (b - 1, False)):
+        img = np.full((h, w, 3), 90, np.uint8)
+        lo_x, lo_y = 20, 15
+        if side == "left":
+            lo_x = gap
+        elif side == "right":
+            lo_x = w - gap - 6
+        elif side == "top":
+            lo_y = gap
+        else:
+            lo_y = h - gap - 6
+        img[lo_y : lo_y + 6, lo_x : lo_x + 6] = (255, 0, 0)
+        det = detect_markers(img)
+        assert det.valid[0] == valid, (side, gap)
+        if valid:
+            assert_close(det.uv[0], [lo_x + 3.0, lo_y + 3.0], 1e-9, "the square's centre")
+
+
+def test_dominance_is_the_channel_less_the_larger_other():
+    """``dominance``: I_c - max(other two channels), clipped at 0, per colour, on colours where the other two
+    channels differ (a min in place of the max would count a greenish-yellow as red)."""
+    colours = [[70, 140, 20], [200, 150, 30], [30, 90, 200], [120, 40, 160], [255, 0, 0], [90, 90, 90]]
+    rgb = np.array([colours], np.uint8)
+    x = rgb.astype(int)
+    for c, weight in enumerate(dominance(rgb)):
+        others = np.delete(x, c, axis=2)
+        assert_close(weight, np.clip(x[..., c] - others.max(2), 0, None), 0.0, f"channel {c}")
+
+
+def test_tracker_weights_on_a_coloured_background():
+    """The tracker's ROI weights are the whole image's dominance: a red disk on a background whose red lies between
+    its green and blue (red dominance 0) is found at its centre in the first frame and in its ROI after."""
+    h, w = 60, 80
+    tr = MarkerTracker()
+    for k in range(3):
+        img = _disk_image(h, w, [(0, 30.0 + 2.0 * k, 28.0, 4.0, None)])
+        img[np.all(img == 90, axis=2)] = (70, 140, 20)
+        det = tr.detect(img)
+        assert list(det.valid) == [True, False, False], k
+        assert_close(det.uv[0], [30.0 + 2.0 * k, 28.0], 0.1, f"frame {k}")  # edge pixels blend with the background
+    assert tr.roi_detections == 2
+
+
+def test_centroid_weights_the_blob_pixels_at_or_above_the_floor():
+    """One red blob with a faint fringe (weight 14 >= the floor 12, part of the blob), faint specks (weight 10,
+    below the floor) and a small second red blob (weight 6 % of the first, above it in the image, hence labelled
+    first): the centroid is the weighted mean of the main blob's pixels >= the floor, from pixel sums."""
+    h, w = 50, 60
+    img = np.full((h, w, 3), 90, np.uint8)
+    img[20:28, 30:38] = (255, 0, 0)  # the marker: 64 px of weight 255
+    img[20:28, 38:40] = (104, 90, 90)  # fringe: weight 14, right of it
+    img[30:34, 10:13] = (100, 90, 90)  # specks: weight 10, ignored
+    img[5:7, 44:46] = (255, 0, 0)  # a second blob, 4 px (weight 6 % of the first): tolerated, not averaged in
+    weight = np.zeros((h, w))
+    weight[20:28, 30:38], weight[20:28, 38:40] = 255.0, 14.0
+    ys, xs = np.nonzero(weight)
+    want = [np.sum(weight[ys, xs] * (xs + 0.5)), np.sum(weight[ys, xs] * (ys + 0.5))] / np.sum(weight)
+    det = detect_markers(img, params=DetectorParams(max_skewness=math.inf))
+    assert det.valid[0]
+    assert_close(det.uv[0], want, 1e-9, "the main blob's weighted centroid")
+    assert det.area_px[0] == pytest.approx((64 * 255 + 16 * 14) / 255.0)
+
+
+@pytest.mark.parametrize("pixels, valid", [(10, True), (11, False)])
+def test_second_blob_limit_is_a_tenth_of_the_first(pixels, valid):
+    """A 10 x 10 px marker and a second blob of its colour elsewhere, of ``pixels`` px of the same weight: a
+    second blob heavier than a tenth of the first (11 px) makes the marker ambiguous; a tenth exactly (10 px) is
+    tolerated."""
+    img = np.full((50, 60, 3), 90, np.uint8)
+    img[20:30, 30:40] = (255, 0, 0)
+    img[5, 5 : 5 + pixels] = (255, 0, 0)
+    assert detect_markers(img).valid[0] == valid
+
+
+def test_tracker_with_fx_is_the_whole_image_detector_with_fx():
+    """With ``fx`` the tracker's detections (elongation limit and sphere-centroid correction about the principal
+    point (W / 2, H / 2)) are detect_markers' with the same fx, frame by frame, ROI or not; the counters say
+    which: 3 whole-image searches in the first frame, then 3 ROI detections per frame."""
+    tr = MarkerTracker()
+    start = np.array([[30.0, 40.0], [70.0, 34.0], [95.0, 52.0]])
+    vel = np.array([[1.3, 0.4], [0.8, -0.3], [-1.5, 0.6]])
+    for k in range(4):
+        img = _disk_image(80, 120, [(c, *(start[c] + k * vel[c]), 5.0, None) for c in range(3)])
+        det, whole = tr.detect(img, fx=60.0), detect_markers(img, fx=60.0)
+        assert det.valid.all() and whole.valid.all()
+        assert_close(det.uv, whole.uv, 1e-9, f"frame {k}")
+        assert (tr.full_detections, tr.roi_detections) == (3, 3 * k), k
+
+
+def test_absent_marker_has_zero_area():
+    """No pixel of a marker's colour: invalid, NaN position, area 0 (``Detection.area_px``)."""
+    det = detect_markers(_disk_image(40, 50, [(1, 25.0, 20.0, 4.0, None)]))
+    assert list(det.valid) == [False, True, False]
+    assert det.area_px[0] == 0.0 and det.area_px[2] == 0.0 and np.isnan(det.u[0])
+
+
+def test_default_elongation_margins():
+    """The default elongation limits: a disk of radius 6 px with a chord hidden 2 px beyond its centre (axis
+    ratio 1.47 by pixel sums, skewness 0.18 < 0.3) exceeds 1.35 (refused); a small sliver (ellipse 3.2 x 1.0 px,
+    area 10 px^2 < 15, axis ratio 2.9) exceeds the small-blob 2.2 (refused); each is accepted with its limit lifted."""
+    u, v = 40.3, 30.6
+    cut = _shape_image(
+        60,
+        80,
+        lambda x, y: ((x - u) ** 2 + (y - v) ** 2 <= 36.0) & (math.cos(0.7) * (x - u) + math.sin(0.7) * (y - v) <= 2.0),
+    )
+    ratio, _ = _axis_ratio_and_centre(cut)
+    assert 1.4 < ratio < 1.6 and _principal_skewness(cut) < 0.25
+    assert not detect_markers(cut).valid[0]
+    assert detect_markers(cut, params=DetectorParams(elongation_margin=1.6)).valid[0]
+    sliver = _shape_image(60, 80, lambda x, y: ((x - u) / 3.2) ** 2 + ((y - v) / 1.0) ** 2 <= 1.0)
+    ratio, _ = _axis_ratio_and_centre(sliver)
+    det = detect_markers(sliver)
+    assert 2.6 < ratio < 4.0 and det.area_px[0] < DetectorParams().small_blob_px and not det.valid[0]
+    assert detect_markers(sliver, params=DetectorParams(small_elongation_margin=4.2)).valid[0]
