@@ -244,14 +244,15 @@ def test_tracker_weights_on_a_coloured_background():
 
 def test_centroid_weights_the_blob_pixels_at_or_above_the_floor():
     """One red blob with a faint fringe (weight 14 >= the floor 12, part of the blob), faint specks (weight 10,
-    below the floor) and a small second red blob (weight 6 % of the first, above it in the image, hence labelled
-    first): the centroid is the weighted mean of the main blob's pixels >= the floor, from pixel sums."""
+    below the floor) and two small red blobs (weight 6 % of the first each, one above it in the image, hence
+    labelled first): the centroid is the weighted mean of the main blob's pixels >= the floor, from pixel sums."""
     h, w = 50, 60
     img = np.full((h, w, 3), 90, np.uint8)
     img[20:28, 30:38] = (255, 0, 0)  # the marker: 64 px of weight 255
     img[20:28, 38:40] = (104, 90, 90)  # fringe: weight 14, right of it
     img[30:34, 10:13] = (100, 90, 90)  # specks: weight 10, ignored
     img[5:7, 44:46] = (255, 0, 0)  # a second blob, 4 px (weight 6 % of the first): tolerated, not averaged in
+    img[40:42, 5:7] = (255, 0, 0)  # and a third (blobs are chosen by weight, not by count)
     weight = np.zeros((h, w))
     weight[20:28, 30:38], weight[20:28, 38:40] = 255.0, 14.0
     ys, xs = np.nonzero(weight)
@@ -314,3 +315,59 @@ def test_default_elongation_margins():
     det = detect_markers(sliver)
     assert 2.6 < ratio < 4.0 and det.area_px[0] < DetectorParams().small_blob_px and not det.valid[0]
     assert detect_markers(sliver, params=DetectorParams(small_elongation_margin=4.2)).valid[0]
+
+
+def test_small_blob_in_the_corner_beside_no_marker():
+    """A small blob (area < small_blob_px) at the top-left corner of the border margin, the other markers absent:
+    valid (an absent marker has no blob to hide it)."""
+    img = np.full((40, 50, 3), 90, np.uint8)
+    img[1:4, 1:4] = (255, 0, 0)
+    det = detect_markers(img)
+    assert det.area_px[0] == pytest.approx(9.0) and list(det.valid) == [True, False, False]
+    assert_close(det.uv[0], [2.5, 2.5], 1e-9)
+
+
+def _blob_box(img, channel=0):
+    """The bounding box (x0, y0, x1, y1), exclusive ends, of the pixels of dominance >= the floor [px]."""
+    x = img.astype(int)
+    w = x[..., channel] - np.delete(x, channel, axis=2).max(2)
+    ys, xs = np.nonzero(w >= DetectorParams().weight_floor)
+    return xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_tracker_roi_is_the_stated_window(axis):
+    """The ROI of a marker seen in the last two frames (README, MarkerTracker): centred on its last position moved
+    on by its last image motion d, half side 3 r + 8 + |d| / 2 px (r = sqrt(area / pi) of its last blob), floor /
+    ceil to pixels; the ROI's detection is kept when the blob ends more than a pixel inside it. The third frame's
+    marker is placed, along ``axis`` (0: u, 1: v), where its blob's far edge is the last pixel kept inside the
+    stated ROI (found in its ROI), then one pixel further (searched in the whole image): a window a pixel larger
+    or smaller, or centred elsewhere, changes one of the two."""
+    h, w, r = 90, 130, 4.0
+    p0, p1 = np.array([40.2, 30.4]), np.array([45.1, 33.7])
+    found = {}
+    # the detected positions of frames 0 and 1 give the prediction
+    tr0 = MarkerTracker()
+    u0 = tr0.detect(_disk_image(h, w, [(0, *p0, r, None)])).uv[0]
+    det1 = tr0.detect(_disk_image(h, w, [(0, *p1, r, None)]))
+    u1, radius = det1.uv[0], math.sqrt(det1.area_px[0] / math.pi)
+    d = u1 - u0
+    half = 3.0 * radius + 8.0 + 0.5 * math.hypot(*d)
+    centre = u1 + d
+    hi = math.ceil(centre[axis] + half)  # the ROI's exclusive far edge
+    for extra in np.arange(hi - centre[axis] - r - 3.0, hi - centre[axis] - r + 2.0, 0.125):
+        p2 = u1 + d
+        p2[axis] += extra
+        img = _disk_image(h, w, [(0, *p2, r, None)])
+        end = _blob_box(img)[2 + axis]
+        if end in (hi - 1, hi) and end not in found:
+            found[end] = img
+    assert set(found) == {hi - 1, hi}
+    for end, in_roi in ((hi - 1, True), (hi, False)):
+        tr = MarkerTracker()
+        for p in (p0, p1):
+            tr.detect(_disk_image(h, w, [(0, *p, r, None)]))
+        before = tr.roi_detections
+        det = tr.detect(found[end])
+        assert det.valid[0], end
+        assert tr.roi_detections - before == int(in_roi), (axis, end, hi)
