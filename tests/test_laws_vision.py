@@ -371,3 +371,26 @@ def test_tracker_roi_is_the_stated_window(axis):
         det = tr.detect(found[end])
         assert det.valid[0], end
         assert tr.roi_detections - before == int(in_roi), (axis, end, hi)
+
+
+def test_sphere_centroid_correction_from_pixel_sums():
+    """The correction's exact form, from pixel sums (not the disk's closed form): each marker's centroid (u, v)
+    and its covariance's smaller eigenvalue lam_min give cx + (u - cx) / (1 + b^2), b^2 = 4 (lam_min - 1/12) / fx^2
+    (the 1/12 px^2 of pixelisation removed), to 1e-9 px."""
+    h, w, fx = 100, 200, 30.0
+    centres = [[30.0, 20.0], [100.0, 50.0], [175.0, 82.0]]
+    img = _disk_image(h, w, [(c, *centres[c], 5.0, None) for c in range(3)])
+    det = detect_markers(img, fx=fx)
+    floor = DetectorParams().weight_floor
+    x = img.astype(float)
+    for c in range(3):
+        wc = np.clip(x[..., c] - np.delete(x, c, axis=2).max(2), 0.0, None)
+        wc[wc < floor] = 0.0
+        ys, xs = np.nonzero(wc)
+        wt = wc[ys, xs] / wc[ys, xs].sum()
+        p = np.stack([xs, ys], 1).astype(float)
+        centre = wt @ p
+        lam_min = np.linalg.eigvalsh((wt[:, None] * (p - centre)).T @ (p - centre))[0]
+        b2 = 4.0 * (lam_min - 1.0 / 12.0) / fx**2
+        want = [w / 2 + (centre[0] + 0.5 - w / 2) / (1 + b2), h / 2 + (centre[1] + 0.5 - h / 2) / (1 + b2)]
+        assert_close(det.uv[c], want, 1e-9, f"marker {c}")
