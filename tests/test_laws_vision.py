@@ -394,3 +394,22 @@ def test_sphere_centroid_correction_from_pixel_sums():
         b2 = 4.0 * (lam_min - 1.0 / 12.0) / fx**2
         want = [w / 2 + (centre[0] + 0.5 - w / 2) / (1 + b2), h / 2 + (centre[1] + 0.5 - h / 2) / (1 + b2)]
         assert_close(det.uv[c], want, 1e-9, f"marker {c}")
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+@pytest.mark.parametrize("after", [True, False])
+@pytest.mark.parametrize("gap, hidden", [(1, True), (2, False)])
+def test_small_blob_hidden_within_a_pixel_of_another(axis, after, gap, hidden):
+    """A small blob (3 x 3 px, area 9 < small_blob_px) beside another marker's blob (6 x 6 px), ``gap`` empty
+    pixels between them along ``axis`` (0: u, 1: v), after or before it, overlapping along the other: within a
+    pixel (1) it may be partly behind the other, invalid; 2 px apart it is valid. The larger marker is valid."""
+    img = np.full((50, 60, 3), 90, np.uint8)
+    img[20:23, 20:23] = (0, 255, 0)  # M, small
+    lo = 23 + gap if after else 20 - gap - 6
+    if axis == 0:
+        img[18:24, lo : lo + 6] = (0, 0, 255)  # R right (left) of M
+    else:
+        img[lo : lo + 6, 18:24] = (0, 0, 255)  # R below (above) M
+    det = detect_markers(img)
+    assert det.area_px[1] == pytest.approx(9.0)
+    assert det.valid[1] != hidden and det.valid[2], (axis, gap)
