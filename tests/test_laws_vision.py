@@ -413,3 +413,36 @@ def test_small_blob_hidden_within_a_pixel_of_another(axis, after, gap, hidden):
     det = detect_markers(img)
     assert det.area_px[1] == pytest.approx(9.0)
     assert det.valid[1] != hidden and det.valid[2], (axis, gap)
+
+
+@pytest.mark.parametrize("rows, cols", [(6, 1), (1, 6)])
+def test_one_pixel_wide_blob_is_measured_then_refused(rows, cols):
+    """A straight line of 6 px, one pixel wide (a column or a row): a blob (its area is reported, 6 px^2), refused
+    by the elongation limit, not taken for an absent marker."""
+    img = np.full((40, 50, 3), 90, np.uint8)
+    img[15 : 15 + rows, 20 : 20 + cols] = (255, 0, 0)
+    det = detect_markers(img)
+    assert not det.valid[0] and det.area_px[0] == pytest.approx(6.0)
+
+
+def test_area_limits_are_inclusive_of_their_value():
+    """A blob of exactly ``min_area_px`` (2 x 2 px of weights 191, 191, 191, 192: 3 px^2) is large enough; one of
+    exactly ``small_blob_px`` (15 px^2) is not small: a 5 x 3 px rectangle of that area (axis ratio 1.81) is held
+    to the 1.35 limit (refused), and a 4 x 4 px square of that area beside another marker's blob stays valid."""
+    params = DetectorParams()
+    assert (params.min_area_px, params.small_blob_px) == (3.0, 15.0)
+    img = np.full((40, 50, 3), 90, np.uint8)
+    img[15:17, 20:22] = (191, 0, 0)
+    img[16, 21] = (192, 0, 0)
+    det = detect_markers(img)
+    assert det.area_px[0] == 3.0 and det.valid[0]
+    img = np.full((40, 50, 3), 90, np.uint8)
+    img[15:18, 20:25] = (255, 0, 0)
+    det = detect_markers(img)
+    assert det.area_px[0] == 15.0 and not det.valid[0]
+    img = np.full((40, 50, 3), 90, np.uint8)
+    img[15:19, 20:24] = (239, 0, 0)
+    img[18, 23] = (240, 0, 0)
+    img[14:20, 25:31] = (0, 255, 0)  # M, touching
+    det = detect_markers(img)
+    assert det.area_px[0] == 15.0 and det.valid[0] and det.valid[1]
