@@ -378,8 +378,8 @@ def test_sphere_centroid_correction_from_pixel_sums():
     and its covariance's smaller eigenvalue lam_min give cx + (u - cx) / (1 + b^2), b^2 = 4 (lam_min - 1/12) / fx^2
     (the 1/12 px^2 of pixelisation removed), to 1e-9 px."""
     h, w, fx = 100, 200, 30.0
-    centres = [[30.0, 20.0], [100.0, 50.0], [175.0, 82.0]]
-    img = _disk_image(h, w, [(c, *centres[c], 5.0, None) for c in range(3)])
+    centres, radii = [[30.0, 20.0], [100.0, 50.0], [175.0, 82.0]], [5.0, 5.0, 1.7]  # R: lam_min - 1/12 < 1 px^2
+    img = _disk_image(h, w, [(c, *centres[c], radii[c], None) for c in range(3)])
     det = detect_markers(img, fx=fx)
     floor = DetectorParams().weight_floor
     x = img.astype(float)
@@ -446,3 +446,16 @@ def test_area_limits_are_inclusive_of_their_value():
     img[14:20, 25:31] = (0, 255, 0)  # M, touching
     det = detect_markers(img)
     assert det.area_px[0] == 15.0 and det.valid[0] and det.valid[1]
+
+
+def test_small_blob_beside_a_one_pixel_wide_blob_is_hidden():
+    """Another marker's blob one pixel wide (a refused sliver still has a box) within a pixel of a small blob: the
+    small blob may be partly behind it, invalid."""
+    img = np.full((40, 50, 3), 90, np.uint8)
+    img[20:23, 20:23] = (0, 255, 0)  # M, small
+    img[18:25, 24] = (0, 0, 255)  # R: a column of 7 px, one empty column away
+    det = detect_markers(img)
+    assert det.area_px[2] == pytest.approx(7.0) and not det.valid[2]
+    assert not det.valid[1]
+    img[18:25, 24] = 90  # R gone: M is valid
+    assert detect_markers(img).valid[1]
