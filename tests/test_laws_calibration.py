@@ -148,3 +148,36 @@ def test_frame_scatter_pools_the_valid_frames_of_every_pose():
     per_pose = [np.var(p, axis=0, ddof=1).mean() if len(p) > 1 else 0.0 for p in poses]
     assert frames.var == pytest.approx(float(np.dot(dof, per_pose) / dof.sum()), rel=1e-12)
     assert calibration._Frames().var is None  # single frames: no scatter
+
+
+def test_fit_residual_is_the_least_squares_residual():
+    """``fit_jacobian``: (J_s_g J_s_xi) and the residual rms against numpy.linalg.lstsq of Delta_s on Delta(g, xi)."""
+    rng = np.random.default_rng(4)
+    D = rng.uniform(-0.1, 0.1, (20, 4))
+    S = D @ rng.normal(0.0, 5.0, (4, 3)) + rng.normal(0.0, 0.3, (20, 3))
+    J_g, J_xi, rms = calibration.fit_jacobian(S, D)
+    X, *_ = np.linalg.lstsq(D, S, rcond=None)  # S ~ D X, X = J'
+    assert_close(np.c_[J_g, J_xi], X.T, 1e-9)
+    assert rms == pytest.approx(float(np.sqrt(np.mean((S - D @ X) ** 2))), rel=1e-12)
+    assert rms > 0.2  # the noise is there, not fitted away
+
+
+def test_noise_error_against_monte_carlo():
+    """``noise_error`` = sqrt(E ||J_s_g^-1 dJ_g||_F^2) for least squares with per-sample noise var_sample on each
+    signal component and an error of s* (var_star) that enters every sample: 4000 simulated calibrations (no pairs,
+    displacements of non-zero mean, so s*'s error matters: 60 % of the total here) agree within 4 %."""
+    rng = np.random.default_rng(8)
+    P, var_sample, var_star = 12, 0.04, 0.4
+    D = rng.uniform(0.0, 0.2, (P, 4))
+    J = rng.normal(0.0, 3.0, (3, 4)) + 8.0 * np.eye(3, 4)
+    A = np.linalg.inv(J[:, :3])
+    pinv = np.linalg.pinv(D.T)
+    trials = 4000
+    err = rng.normal(0.0, math.sqrt(var_sample), (trials, P, 3))
+    err_star = rng.normal(0.0, math.sqrt(var_star), (trials, 1, 3))
+    d_s = D @ J.T + err - err_star  # s_i - s*: s*'s error enters every sample
+    dJ = np.einsum("tpi,pj->tij", d_s, pinv) - J  # J_hat = Delta_s' (D')^+
+    mc = math.sqrt(np.mean(np.sum((A @ dJ[:, :, :3]) ** 2, axis=(1, 2))))
+    without_star = calibration.noise_error(J[:, :3], D, var_sample, 0.0)
+    assert calibration.noise_error(J[:, :3], D, var_sample, var_star) == pytest.approx(mc, rel=0.04)
+    assert without_star < 0.8 * mc  # s*'s part is large enough to be seen
