@@ -251,9 +251,8 @@ def _run_one(
             row.status = "fail"
         if row.status in ("pass", "fail"):  # a completed run: its golden entry (compared, or stored on update)
             row.golden = golden.for_suite(f, scn.name, ci=ci, overrides=overrides, result=res, update=update_golden)
-            if row.golden.failed:
+            if row.golden.failed:  # the row says which values moved (row.golden); no error: the run completed
                 row.status = "fail"
-                row.error = row.error or row.golden.summary()
     row.wall_s = time.perf_counter() - t0
     return row
 
