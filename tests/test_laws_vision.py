@@ -60,18 +60,23 @@ def _shape_image(h, w, inside, supersample=8):
     return np.round(cov * np.array([255.0, 0.0, 0.0]) + (1.0 - cov) * 90.0).astype(np.uint8)
 
 
-def _principal_skewness(img):
-    """The oracle of the skewness test, from pixel sums: the red dominance weights w = R - max(G, B) (those >= the
-    floor), the weighted covariance's eigenvectors (numpy.linalg.eigh) as principal axes, and along each axis e
-    |E[(e.d)^3]| / E[(e.d)^2]^1.5 of the offsets d from the weighted centroid; the larger of the two."""
+def _weights_and_pixels(img):
+    """The oracles' weights from pixel sums: the red dominance w = R - max(G, B), zero below the detector's floor,
+    normalised to sum 1 over the pixels it keeps, and those pixels' (x, y) [px, integer corners]."""
     floor = DetectorParams().weight_floor
     rgb = img.astype(float)
     w = np.clip(rgb[..., 0] - np.maximum(rgb[..., 1], rgb[..., 2]), 0.0, None)
     w[w < floor] = 0.0
     ys, xs = np.nonzero(w)
-    wt = w[ys, xs] / w[ys, xs].sum()
-    d = np.stack([xs, ys], 1).astype(float)
-    d -= wt @ d
+    return w[ys, xs] / w[ys, xs].sum(), np.stack([xs, ys], 1).astype(float)
+
+
+def _principal_skewness(img):
+    """The oracle of the skewness test, from pixel sums: the red dominance weights w = R - max(G, B) (those >= the
+    floor), the weighted covariance's eigenvectors (numpy.linalg.eigh) as principal axes, and along each axis e
+    |E[(e.d)^3]| / E[(e.d)^2]^1.5 of the offsets d from the weighted centroid; the larger of the two."""
+    wt, p = _weights_and_pixels(img)
+    d = p - wt @ p
     _, axes = np.linalg.eigh((wt[:, None] * d).T @ d)
     return max(abs(wt @ (d @ e) ** 3) / (wt @ (d @ e) ** 2) ** 1.5 for e in axes.T)
 
@@ -145,13 +150,7 @@ def _axis_ratio_and_centre(img):
     """The oracle of the elongation test, from pixel sums: sqrt of the ratio of the weighted covariance's
     eigenvalues (numpy.linalg.eigh), each less the 1/12 px^2 of pixelisation, and the weighted centroid (pixel
     centres at integer + 0.5) [px]."""
-    floor = DetectorParams().weight_floor
-    rgb = img.astype(float)
-    w = np.clip(rgb[..., 0] - np.maximum(rgb[..., 1], rgb[..., 2]), 0.0, None)
-    w[w < floor] = 0.0
-    ys, xs = np.nonzero(w)
-    wt = w[ys, xs] / w[ys, xs].sum()
-    p = np.stack([xs, ys], 1).astype(float)
+    wt, p = _weights_and_pixels(img)
     centre = wt @ p
     d = p - centre
     lam = np.linalg.eigvalsh((wt[:, None] * d).T @ d)
