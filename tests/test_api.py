@@ -180,7 +180,7 @@ def test_trajectory_writer_streams_the_same_file(tmp_path):
 def test_result_save_writes_the_cli_files(tmp_path):
     res = _quiet(tfservo.load_scenario(SCENARIOS / "fig4_pan_fixed_target.yaml", ["duration=31"])).run()
     res.save(tmp_path)
-    assert {p.name for p in tmp_path.iterdir()} == {
+    assert {p.name for p in tmp_path.iterdir() if p.name != ".tfservo.lock"} == {
         "metrics.json",
         "trajectory.csv",
         "scenario.resolved.yaml",

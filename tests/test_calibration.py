@@ -41,8 +41,9 @@ def test_design_grows_with_the_noise():
     d = calibration.design(0.3)
     assert d.frames == 9 and d.pairs and d.samples == 30  # (0.3 / 0.1)^2 frames: averaged noise 0.1 px
     assert 0.08 < d.dg < 0.13 and d.dxi == d.dg and d.sigma_px == pytest.approx(0.1)
-    rendered = calibration.design(0.0, calibration.DETECTION_PX)
-    assert rendered.frames == 1 and rendered.pairs and rendered.dg > d.dg  # detection error: frames cannot help
+    rendered = calibration.design(0.3, calibration.DETECTION_PX)  # the detection error: frames cannot average it
+    assert rendered.frames == 9 and rendered.pairs and rendered.sigma_px > 0.1 and rendered.dg > d.dg
+    assert calibration.design(0.0, calibration.DETECTION_PX).frames == 1
     loud = calibration.design(3.0)
     assert loud.frames == calibration.MAX_FRAMES and loud.samples > 30 and loud.samples % 2 == 0
     assert d.dg < loud.dg <= calibration.DG_RANGE[1]

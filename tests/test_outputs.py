@@ -12,6 +12,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +87,69 @@ def test_a_rerun_removes_the_stale_files_of_an_earlier_run(tmp_path):
     names = {p.name for p in out.iterdir() if not p.name.startswith(".tfservo")}
     assert names == {"metrics.json", "trajectory.csv", "scenario.resolved.yaml", "run.json", "notes.txt"}
     assert (out / "trajectory.csv").read_text().startswith("t,g_x")
+
+
+def test_result_save_from_python_owns_its_directory(tmp_path):
+    """``Result.save`` called by a user (not inside run_scenario): the directory is locked meanwhile (another
+    holder makes it an OutputError, nothing written), a stale figure.png of an earlier run is removed when this
+    save writes none, files it does not write (a recording, the user's own) are left, and the lock is released."""
+    res = tfservo.run_scenario(_scn("duration=2"), None, progress=False, log=lambda s: None)
+    out = tmp_path / "saved"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from tfservo.outputs import RunDir\n"
+         f"d = RunDir({str(out)!r}).open(); print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        with pytest.raises(OutputError, match=f"another run is writing there \\(pid {holder.pid}\\)"):
+            res.save(out)
+    finally:
+        holder.kill()
+        holder.communicate()
+    assert not (out / "metrics.json").exists()
+    for name in ("figure.png", "recording.rrd", "notes.txt"):
+        (out / name).write_text("earlier")
+    res.save(out, figure=False)
+    names = {p.name for p in out.iterdir() if not p.name.startswith(".tfservo")}
+    assert names == {"metrics.json", "trajectory.csv", "scenario.resolved.yaml", "recording.rrd", "notes.txt"}
+    assert strict_load(out / "metrics.json")["interrupted"] is False
+    with RunDir(out):  # released
+        pass
+
+
+def test_a_viewer_that_goes_away_leaves_a_whole_recording(tmp_path, capsys, monkeypatch):
+    """``--connect`` to a viewer that answers the start's probe and is gone by the time the stream connects (as
+    one closed mid-run): the run ends within the live flush limit, exit 0, ``recording.rrd`` whole (``rerun rrd
+    verify``), ``metrics.json`` says why under ``viewer_error``, and a warning is printed."""
+    import socket
+    import threading
+
+    from tfservo.record import recorder
+
+    monkeypatch.setattr(recorder, "LIVE_FLUSH_S", 2.0)  # the limit's value is not what is tested: its use is
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    port = server.getsockname()[1]
+
+    def answer_the_probe_then_vanish():
+        conn, _ = server.accept()
+        conn.close()
+        server.close()
+
+    threading.Thread(target=answer_the_probe_then_vanish, daemon=True).start()
+    out = tmp_path / "o"
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    t0 = time.monotonic()
+    rc = cli.main(["run", str(FIG4), "--out", str(out), "--set", "duration=2", "--connect", url])
+    captured = capsys.readouterr()
+    assert time.monotonic() - t0 < 60
+    assert rc == 0, captured.err
+    verify_rrd(out / "recording.rrd")
+    doc = strict_load(out / "metrics.json")
+    assert "viewer did not take the end" in doc["viewer_error"] and doc["output_errors"] == []
+    assert "warning: the viewer did not take the end" in captured.out
 
 
 def test_out_that_is_a_file_is_bad_input(tmp_path, capsys):

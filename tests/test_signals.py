@@ -3,7 +3,8 @@ writing of the outputs) and during ``tfservo check``: exit 3, one line, and ever
 
 The child process is the real CLI; a few lines run before it (``_CHILD``) mark the moment the stage is reached
 (a file appears) so the test sends its signal there and not by luck of timing: ``build`` holds the calibration
-for up to 30 s, ``loop`` marks step 300 of a 5000 s run, ``writing`` holds the figure for 1.5 s.
+for up to 30 s, ``loop`` marks step 300 of a 5000 s run, ``writing`` holds the figure for 1.5 s, ``analyze``
+holds ``tfservo analyze``'s theory for up to 30 s.
 """
 
 from __future__ import annotations
@@ -50,6 +51,14 @@ elif stage == "writing":
             time.sleep(0.05)
         return orig_plot(*a, **k)
     tfservo.figures.plot_run = plot_run
+elif stage == "analyze":
+    import tfservo.theory
+    orig_prior = tfservo.theory.prior_of
+    def prior_of(*a, **k):
+        mark.touch()
+        time.sleep(30)  # the signal interrupts this (analyze raises on a signal)
+        return orig_prior(*a, **k)
+    tfservo.theory.prior_of = prior_of
 from tfservo.cli import main
 sys.exit(main(sys.argv[1:]))
 """
@@ -208,3 +217,24 @@ def test_one_signal_stops_the_whole_suite(tmp_path):
     }
     check_outputs(out / "fig4_pan_fixed_target", "loop", rate_hz=30.0, recorded=False)  # check: no --record
     assert not (out / "ideal_true_fixed_target").exists()
+
+
+@pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: s.name)
+def test_a_signal_stops_analyze_and_keeps_the_earlier_analysis(tmp_path, sig):
+    """``tfservo analyze`` interrupted while it computes: exit 3 at once, one line naming the signal, no
+    traceback; the analysis.json of an earlier analysis in --out is left byte for byte, no temporary is left."""
+    out = tmp_path / "analysis"
+    out.mkdir()
+    earlier = b'{"earlier": true}\n'
+    (out / "analysis.json").write_bytes(earlier)
+    argv = ["analyze", str(SCENARIOS / "ideal_true_fixed_target.yaml"), "--out", str(out)]
+    proc, mark = _start(tmp_path, "analyze", argv)
+    _wait_for(mark, proc)
+    t_sig = time.monotonic()
+    proc.send_signal(sig)
+    stdout, err = proc.communicate(timeout=60)
+    assert time.monotonic() - t_sig < 10, "not the 30 s the theory was held"
+    assert proc.returncode == 3, stdout + err
+    assert one_error_line(err) and f"interrupted by {sig.name}" in err and "Traceback" not in stdout + err, err
+    assert (out / "analysis.json").read_bytes() == earlier
+    assert sorted(p.name for p in out.iterdir()) == ["analysis.json"]

@@ -75,10 +75,12 @@ class Calibration:
 
 
 # ------------------------------------------------------------------------------------------------ the design
-#: The rendered camera's detection error [px rms] expected per pose (tfservo.vision on the shipped MuJoCo scenes:
-#: 0.13-0.14 px rms against the exact camprojection). It is fixed by the image of a pose, so averaging frames of
-#: one pose does not reduce it: it acts as per-sample noise in the fit.
-DETECTION_PX = 0.15
+#: The rendered camera's detection error [px rms] expected per pose: tfservo.vision on the MuJoCo scene (paper
+#: geometry, 640 px, 90 deg) against the exact projection, over calibration poses (``|g|, |xi| <= 0.12`` about the
+#: reference): 0.065 px rms in u (tests/test_laws_calibration.py measures it), rounded up. It is fixed by the image
+#: of a pose, so averaging frames of one pose does not reduce it: it acts as per-sample noise in the fit. (Runs
+#: report a larger detection error, the median of ``|(u, v)|`` over targets further away: 0.09-0.15 px.)
+DETECTION_PX = 0.08
 #: Injected per-frame noise is averaged down to this [px] (the ``frames`` rule of :func:`design`).
 NOISE_TARGET_PX = 0.1
 MAX_FRAMES = 64  #: frames per pose at most (a rendered frame costs ~13 ms in software GL)
@@ -142,7 +144,7 @@ def design(
       (sigma_e^2 = noise^2 / frames + detection^2);
     - ``dg`` = ``dxi``: the minimum of 2.7 dg^2 + 0.31 sigma_e / (dg sqrt(P)),
       dg = (0.31 sigma_e / (5.4 sqrt(P)))^(1/3), in DG_RANGE: 0.10 for sigma_e = 0.1 px (0.3 px, 9 frames),
-      0.12 for a rendered camera (0.15-0.18 px), at P = 30;
+      0.09-0.11 for a rendered camera (0.08-0.13 px: DETECTION_PX, with or without 0.3 px averaged), at P = 30;
     - ``samples``: at least 30, more (even) until 0.31 sigma_e / (dg sqrt(P)) <= EQ18_NOISE_BUDGET: 30 for all
       the cases above, 62 for a 3 px noise.
 
@@ -186,7 +188,7 @@ def eq18_norm(J_hat: np.ndarray, J: np.ndarray) -> float:
 
 def fit_jacobian(d_s: np.ndarray, d_gxi: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Least squares (J_s_g J_s_xi) = Delta_s Delta(g, xi)^+ (section V); d_s (P, 3), d_gxi (P, 4)."""
-    if d_gxi.shape[0] < 4 or np.linalg.matrix_rank(d_gxi) < 4:
+    if np.linalg.matrix_rank(d_gxi) < 4:  # (fewer than 4 samples have rank < 4 too)
         raise EstimationError("calibration displacements do not span (g, xi): need >= 4 independent samples")
     J = d_s.T @ np.linalg.pinv(d_gxi.T)  # (3, 4)
     resid = d_s - d_gxi @ J.T
@@ -252,17 +254,26 @@ def calibrate(
         world.motion = motion
     if model_J_s_g is not None:
         cal.eq18 = eq18_norm(cal.J_s_g, np.asarray(model_J_s_g, dtype=float))
-    if cal.eq18 is not None and cal.eq18 >= 1.0:
-        cal.warnings.append(
-            f"calibration: ||I - J_hat^-1 J|| = {cal.eq18:.3g} >= 1, eq. (18) fails: the model-free estimate may not"
-            " satisfy Assumption IV.1 (more frames or samples, larger dg)"
-        )
-    elif cal.eq18 is None and cal.eq18_noise is not None and cal.eq18_noise >= 1.0:
-        cal.warnings.append(
-            f"calibration: the frame noise alone puts ||I - J_hat^-1 J|| near {cal.eq18_noise:.3g} >= 1: eq. (18)"
-            " may fail (more frames or samples, larger dg)"
-        )
+    cal.warnings.extend(eq18_warnings(cal.eq18, cal.eq18_noise))
     return cal
+
+
+def eq18_warnings(eq18: float | None, eq18_noise: float | None) -> list[str]:
+    """The calibration's warnings: eq. (18) measured against the model (``eq18`` >= 1) or, with no model given,
+    the frame noise's part alone (``eq18_noise`` >= 1); the model's measure decides when both are known."""
+    if eq18 is not None:
+        if eq18 < 1.0:
+            return []
+        return [
+            f"calibration: ||I - J_hat^-1 J|| = {eq18:.3g} >= 1, eq. (18) fails: the model-free estimate may not"
+            " satisfy Assumption IV.1 (more frames or samples, larger dg)"
+        ]
+    if eq18_noise is not None and eq18_noise >= 1.0:
+        return [
+            f"calibration: the frame noise alone puts ||I - J_hat^-1 J|| near {eq18_noise:.3g} >= 1: eq. (18)"
+            " may fail (more frames or samples, larger dg)"
+        ]
+    return []
 
 
 class _Frames:

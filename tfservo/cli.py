@@ -16,6 +16,7 @@ import sys
 import tempfile
 import traceback
 import urllib.parse
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -210,6 +211,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         _err(str(e))
         return EXIT_INPUT
     m = res.metrics
+    if m.get("viewer_error"):
+        print(f"  warning: {m['viewer_error']}; {out}/recording.rrd has the whole run")
     if res.output_errors:
         _err(f"could not write {'; '.join(res.output_errors)} (the other outputs are in {out}/)")
         return EXIT_RUN
@@ -266,9 +269,27 @@ def cmd_check(args: argparse.Namespace) -> int:
     )
 
 
+def _stoppable(cmd: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """``cmd`` with SIGINT, SIGTERM and SIGHUP raising :class:`tfservo.outputs.Interrupted` wherever it is (a
+    command with no loop to poll a stop request): exit 3 and one line (:func:`main`); its outputs are written
+    through temporaries and renames, so an earlier output stays whole and no partial one is left."""
+
+    def run(args: argparse.Namespace) -> int:
+        from .outputs import StopSignals
+
+        stop = StopSignals()
+        with stop, stop.raising():
+            return cmd(args)
+
+    run.__doc__ = cmd.__doc__
+    return run
+
+
+@_stoppable
 def cmd_analyze(args: argparse.Namespace) -> int:
     """``tfservo analyze SCENARIO --out DIR [--run RUN_DIR]``: the theory known before the run
-    (:func:`tfservo.analyze`), written as ``analysis.json`` and ``analysis.png``; exit 0, or 2 on bad input."""
+    (:func:`tfservo.analyze`), written as ``analysis.json`` and ``analysis.png``; exit 0, 2 on bad input, 3 when
+    interrupted (nothing written)."""
     from .analyze import RunDirError, analyze, summary_lines, write
     from .api import load_scenario
     from .build import BuildError
@@ -302,8 +323,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+@_stoppable
 def cmd_report(args: argparse.Namespace) -> int:
-    """``tfservo report DIRS...``: combine run directories into one page (:func:`tfservo.report.build_report`)."""
+    """``tfservo report DIRS...``: combine run directories into one page (:func:`tfservo.report.build_report`);
+    exit 3 when interrupted (the page is not written)."""
     from .report import build_report, is_run_dir
 
     dirs = [Path(d) for d in args.dirs]
@@ -376,8 +399,10 @@ def main(argv: list[str] | None = None) -> int:
     _State.debug, _State.log_dir = "--debug" in argv, None
     try:
         return _main(argv)
-    except KeyboardInterrupt:  # outside a run's loop (which handles it itself and writes partial outputs)
-        _err("interrupted")
+    except KeyboardInterrupt as e:  # outside a run's loop (which handles it itself and writes partial outputs)
+        from .outputs import Interrupted
+
+        _err(f"interrupted by {e}" if isinstance(e, Interrupted) else "interrupted")
         return EXIT_RUN
     except Exception as e:  # noqa: BLE001 - any error no check foresaw: exit 3, one line, traceback in error.log
         return _unexpected(e)

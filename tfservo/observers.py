@@ -293,6 +293,8 @@ class RerunRecorder(BaseObserver):
         """The metrics document; finish the file (rename from ``.rrd.tmp``)."""
         if self.recorder is not None:
             self.recorder.close(result.metrics)
+            if self.recorder.live_error is not None:  # the file is whole: a warning in metrics.json, not a failure
+                result.metrics["viewer_error"] = self.recorder.live_error
 
 
 def _bound_check(sim: Simulation) -> tuple[float, float] | None:

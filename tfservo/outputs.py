@@ -201,10 +201,17 @@ class RunDir:
     run holds it.
     """
 
+    _held: ClassVar[set[Path]] = set()  # the directories this process holds open (absolute paths)
+
     def __init__(self, path: Path | str, files: tuple[str, ...] = RUN_FILES) -> None:
         self.path = Path(path)
         self.files = files
         self._fd: int | None = None
+
+    @classmethod
+    def is_held(cls, path: Path | str) -> bool:
+        """Whether this process holds ``path`` open as a RunDir (its writer owns it: no second lock needed)."""
+        return Path(path).absolute() in cls._held
 
     def open(self) -> RunDir:
         """Create, lock and clear the directory (idempotent)."""
@@ -229,6 +236,7 @@ class RunDir:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self._fd = fd
+        RunDir._held.add(p.absolute())
         try:
             self.clear()
         except BaseException:
@@ -253,6 +261,7 @@ class RunDir:
         if self._fd is not None:
             os.close(self._fd)  # closing the descriptor releases the flock
             self._fd = None
+            RunDir._held.discard(self.path.absolute())
 
     def __enter__(self) -> RunDir:
         return self.open()

@@ -27,7 +27,7 @@ from .camera import LowPass, Measurement
 from .control import ControlOutput
 from .faults import LostPolicy
 from .interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
-from .outputs import AtomicFile, atomic_path, strict_json, write_text_atomic
+from .outputs import AtomicFile, RunDir, atomic_path, strict_json, write_text_atomic
 from .scenario import Scenario
 from .sensor import Geometry
 from .trajectory import Trajectory, csv_header, format_rows
@@ -131,10 +131,21 @@ class Result:
         later :meth:`write_metrics`. The recording is an observer's (:class:`tfservo.observers.RerunRecorder`).
         Every file is written to a temporary name, then renamed (:mod:`tfservo.outputs`); a file that cannot be
         written is listed in :attr:`output_errors` and the others are still written; metrics.json comes last and
-        lists them.
+        lists them. Unless this process holds ``out_dir`` already (:func:`tfservo.api.run_scenario` writing its
+        run there), the directory is locked meanwhile (:class:`tfservo.outputs.RunDir`: another process writing
+        there is an :class:`tfservo.outputs.OutputError`) and the files this call writes, and a figure.png it
+        does not, are cleared first (no stale figure beside the new metrics).
         """
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        if RunDir.is_held(out):
+            return self._save(out, trajectory, figure, metrics)
+        names = ["scenario.resolved.yaml", "figure.png"]
+        names += ["trajectory.csv"] if trajectory else []
+        names += ["metrics.json"] if metrics else []
+        with RunDir(out, files=tuple(names)):
+            return self._save(out, trajectory, figure, metrics)
+
+    def _save(self, out: Path, trajectory: bool, figure: bool | None, metrics: bool) -> Path:
         self._try(out / "scenario.resolved.yaml", lambda p: write_text_atomic(p, self.scenario.to_yaml()))
         if trajectory:
             self._try(out / "trajectory.csv", self._write_csv)

@@ -43,6 +43,9 @@ _BATCH_FILE = 4096
 # The norm plot's y range: 0 to this many times the largest bound it draws.
 _NORM_HEADROOM = 1.25
 _BATCH_LIVE = 15
+#: Seconds the end of a run waits for its sinks to take everything sent: a file sink (a stalled disk), a live
+#: viewer's gRPC sink (a viewer that went away mid-run is given up after this, the file still written whole).
+FILE_FLUSH_S, LIVE_FLUSH_S = 120.0, 10.0
 
 
 def verdict(metrics: Mapping[str, Any]) -> tuple[str, str]:
@@ -116,6 +119,9 @@ class Recorder:
         self.enabled = self.out_path is not None or spawn or connect is not None
         self.closed = False
         live = spawn or connect is not None
+        self._live = live
+        #: why the live viewer missed the end of the stream (it went away mid-run), or None; the file is whole
+        self.live_error: str | None = None
         self._batch_rows = batch_rows or (_BATCH_LIVE if live else _BATCH_FILE)
         self._rows: list[list[float]] = []  # unsent step rows (ROW_KEYS order)
         self._frames: list[CameraFrame] = []  # unsent camera points
@@ -311,8 +317,16 @@ class Recorder:
     def _shutdown(self, parts: _Parts) -> None:
         parts.camera.shutdown()
         self._parts = None
-        parts.rec.flush(timeout_sec=120.0)  # raise rather than hang if the sink stalls
-        parts.rec.disconnect()  # closes the file sink (footer written)
+        try:
+            # raise rather than hang if a sink stalls; a viewer that went away mid-run stalls its gRPC sink, and
+            # then only LIVE_FLUSH_S is waited for it: the file sink is written all the same
+            parts.rec.flush(timeout_sec=LIVE_FLUSH_S if self._live else FILE_FLUSH_S)
+        except RuntimeError as e:
+            if not self._live:
+                raise
+            self.live_error = f"the viewer did not take the end of the recording ({e})"
+        finally:
+            parts.rec.disconnect()  # closes the file sink (footer written)
 
     def __enter__(self) -> Recorder:
         return self
