@@ -469,3 +469,25 @@ def test_manoeuvre_turns_to_the_bearing_or_away_from_it(goal, th1, dl):
     assert d1[1] == pytest.approx(th1, abs=1e-12)
     assert d2[0] == pytest.approx(dl, abs=1e-12)
     assert se2.wrap_angle(d1[1] + d3[1] - goal[2]) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_odometry_samples_are_the_drawn_displacements():
+    """``odometry`` (section VI) draws the same displacements as ``teleport`` from the same generator and drives
+    to each (g_or + Delta g, xi* + Delta xi) from the reference and back: on the kinematic world (exact odometry)
+    the poses where the frames are taken are the teleported ones, to the manoeuvres' rounding."""
+
+    class PoseCamera(ProjectionCamera):
+        def measure(self, world):
+            self.poses.append(np.r_[se2.between(world.g_or(), world.g_om()), world.xi()])
+            return super().measure(world)
+
+    seen = {}
+    for source in ("teleport", "odometry"):
+        world = KinematicWorld(GEOM, STILL)
+        world.reset(np.zeros(3), np.zeros(3), 0.3)
+        cam = PoseCamera(GEOM, INTR, "metric", 0.0, None)
+        cam.poses = []
+        calibration.calibrate(world, cam, samples=6, dg=0.03, dxi=0.05, xi_star=0.3, source=source)
+        seen[source] = np.array(cam.poses)
+    assert seen["teleport"].shape == (7, 4)  # s* at the reference, then 6 displaced poses
+    assert_close(seen["odometry"], seen["teleport"], 1e-9)
