@@ -6,6 +6,7 @@ suite reports bad files as rows; report shows incomplete runs."""
 from __future__ import annotations
 
 import base64
+import contextlib
 import errno
 import json
 import math
@@ -13,6 +14,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -56,9 +58,9 @@ def test_a_second_run_into_a_held_directory_is_refused_with_exit_2(tmp_path, cap
         pass
 
 
-def test_a_concurrent_cli_run_is_refused(tmp_path):
-    """Two processes: the second `tfservo run` into a held --out exits 2 with one line, the first is untouched."""
-    out = tmp_path / "out"
+@contextlib.contextmanager
+def _held_by_another_process(out: Path) -> Iterator[subprocess.Popen]:
+    """A second process holding ``out`` as its RunDir while the block runs (killed after)."""
     holder = subprocess.Popen(
         [sys.executable, "-c", "import sys, time; from tfservo.outputs import RunDir\n"
          f"d = RunDir({str(out)!r}).open(); print('held', flush=True); time.sleep(60)"],
@@ -66,13 +68,20 @@ def test_a_concurrent_cli_run_is_refused(tmp_path):
     )  # fmt: skip
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        yield holder
+    finally:
+        holder.kill()
+        holder.communicate()
+
+
+def test_a_concurrent_cli_run_is_refused(tmp_path):
+    """Two processes: the second `tfservo run` into a held --out exits 2 with one line, the first is untouched."""
+    out = tmp_path / "out"
+    with _held_by_another_process(out) as holder:
         p = subprocess.run(
             [sys.executable, "-m", "tfservo", "run", str(FIG4), "--out", str(out), "--set", "duration=2"],
             capture_output=True, text=True, cwd=ROOT, timeout=120,
         )  # fmt: skip
-    finally:
-        holder.kill()
-        holder.communicate()
     assert p.returncode == 2, p.stderr
     assert one_error_line(p.stderr) and f"pid {holder.pid}" in p.stderr and "Traceback" not in p.stderr
 
@@ -95,18 +104,9 @@ def test_result_save_from_python_owns_its_directory(tmp_path):
     save writes none, files it does not write (a recording, the user's own) are left, and the lock is released."""
     res = tfservo.run_scenario(_scn("duration=2"), None, progress=False, log=lambda s: None)
     out = tmp_path / "saved"
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from tfservo.outputs import RunDir\n"
-         f"d = RunDir({str(out)!r}).open(); print('held', flush=True); time.sleep(60)"],
-        stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)),
-    )  # fmt: skip
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+    with _held_by_another_process(out) as holder:
         with pytest.raises(OutputError, match=f"another run is writing there \\(pid {holder.pid}\\)"):
             res.save(out)
-    finally:
-        holder.kill()
-        holder.communicate()
     assert not (out / "metrics.json").exists()
     for name in ("figure.png", "recording.rrd", "notes.txt"):
         (out / name).write_text("earlier")
