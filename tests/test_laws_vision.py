@@ -1,6 +1,9 @@
 """The detector (tfservo.vision) on synthetic images with known sub-pixel centres: the region-of-interest tracker
-against the known centres over a moving sequence (and a marker predicted past the image's edge), the sphere-centroid
-correction against its closed form, and the shape test's skewness along the principal axes against pixel sums."""
+against the known centres over a moving sequence (and a marker predicted past the image's edge), the regions it reads
+against its stated window computed by hand (a FrameSource that logs its reads: clipping at the image's edges, the 3 px
+minimum, the motion across a lost frame and a reset), the inside rule's near edge and what a ROI cannot see, the
+sphere-centroid correction against its closed form, and the shape tests against pixel sums (the skewness along the
+principal axes, the axis ratio, a single pixel's)."""
 
 from __future__ import annotations
 
@@ -458,3 +461,280 @@ def test_small_blob_beside_a_one_pixel_wide_blob_is_hidden():
     assert not det.valid[1]
     img[18:25, 24] = 90  # R gone: M is valid
     assert detect_markers(img).valid[1]
+
+
+def _squares_image(h, w, squares):
+    """RGB uint8 on the grey background with hard-edged squares of pure colour, squares = [(channel, left column,
+    top row, side)] [px]: each a blob of weight 255 per pixel, its centroid exactly (left + side / 2, top + side / 2)
+    and its area side^2 px^2."""
+    img = np.full((h, w, 3), 90, np.uint8)
+    for channel, left, top, side in squares:
+        colour = [0, 0, 0]
+        colour[channel] = 255
+        img[top : top + side, left : left + side] = colour
+    return img
+
+
+class _ReadLog:
+    """A FrameSource (``tfservo.vision.FrameSource``) over an RGB image in memory that records each ``region``
+    call's (x0, y0, x1, y1)."""
+
+    def __init__(self, rgb):
+        self.rgb = rgb
+        self.shape = (int(rgb.shape[0]), int(rgb.shape[1]))
+        self.regions = []
+
+    def region(self, x0, y0, x1, y1):
+        self.regions.append((x0, y0, x1, y1))
+        return self.rgb[y0:y1, x0:x1]
+
+    def whole(self):
+        return self.rgb
+
+
+def _stated_window(position, area, motion, h, w):
+    """The window of a marker's ROI as MarkerTracker's docstring states it (default roi_radii 3, roi_margin_px 8),
+    by hand: the square centred on its last ``position`` (u, v) moved on by ``motion`` d [px] (its image velocity,
+    or zero when the previous frame missed it), half side 3 r + 8 + |d| / 2 with r = sqrt(area / pi) of its last
+    blob, x0 = max(floor(uc - half), 0), x1 = min(ceil(uc + half), w), likewise y: (x0, y0, x1, y1) [px]."""
+    half = 3.0 * math.sqrt(area / math.pi) + 8.0 + 0.5 * math.hypot(motion[0], motion[1])
+    uc, vc = position[0] + motion[0], position[1] + motion[1]
+    x0, x1 = max(math.floor(uc - half), 0), min(math.ceil(uc + half), w)
+    y0, y1 = max(math.floor(vc - half), 0), min(math.ceil(vc + half), h)
+    return x0, y0, x1, y1
+
+
+def _stated_roi(position, area, motion, h, w):
+    """The stated window (``_stated_window``), or None (no ROI) when it is narrower than 3 px along either axis."""
+    x0, y0, x1, y1 = window = _stated_window(position, area, motion, h, w)
+    return None if x1 - x0 < 3 or y1 - y0 < 3 else window
+
+
+def _read(tr, img):
+    """One tracker frame over a _ReadLog: (detection, the regions read, how many markers were found in their ROI)."""
+    src, before = _ReadLog(img), tr.roi_detections
+    det = tr.detect(src)
+    return det, src.regions, tr.roi_detections - before
+
+
+@pytest.mark.parametrize("where", ["inside", "top_left", "bottom_right"])
+def test_tracker_reads_the_stated_roi(where):
+    """One marker (disk, radius 3 px) over three frames, read through a FrameSource that logs its reads: frame 0
+    (nothing seen yet) reads no region; frame 1 reads exactly the stated ROI around frame 0's detection
+    with no motion (a velocity needs two frames); frame 2 the stated ROI around frame 1's detection moved on by the
+    motion between the two, half side 3 r + 8 + |d| / 2 (``_stated_roi``, from the detections' positions and
+    areas): well inside the image, clipped at the top-left corner (x0 = y0 = 0) or at the bottom-right (x1 = w,
+    y1 = h). Each is found in its ROI after frame 0."""
+    h, w = 60, 80
+    path = {
+        "inside": [(40.3, 30.6), (43.1, 32.2), (45.9, 33.8)],
+        "top_left": [(12.2, 11.4), (9.9, 8.8), (7.6, 6.2)],
+        "bottom_right": [(w - 12.2, h - 11.4), (w - 9.9, h - 8.8), (w - 7.6, h - 6.2)],
+    }[where]
+    tr = MarkerTracker()
+    dets = []
+    for k, p in enumerate(path):
+        det, regions, in_roi = _read(tr, _disk_image(h, w, [(0, *p, 3.0, None)]))
+        assert det.valid[0], (where, k)
+        assert_close(det.uv[0], p, SYNTH_MAX_PX, f"{where} frame {k}")
+        if k == 0:
+            assert (regions, in_roi) == ([], 0)
+        else:
+            motion = (0.0, 0.0) if k == 1 else dets[1].uv[0] - dets[0].uv[0]
+            roi = _stated_roi(dets[-1].uv[0], dets[-1].area_px[0], motion, h, w)
+            assert (regions, in_roi) == ([roi], 1), (where, k, roi)
+            x0, y0, x1, y1 = roi
+            if where == "inside":
+                assert 0 < x0 and 0 < y0 and x1 < w and y1 < h
+            elif where == "top_left":
+                assert (x0, y0) == (0, 0)
+            else:
+                assert (x1, y1) == (w, h)
+        dets.append(det)
+
+
+def test_tracker_roi_after_a_lost_frame_and_after_reset():
+    """The stated window (``_stated_roi``, from the detections) frame by frame through a loss and a reset: the
+    motion d of the ROI is the marker's image velocity, its motion between the last two consecutive frames that
+    both saw it, and zero when the previous frame missed it. Seen at P0, P1: frame 2 (marker hidden) reads the ROI
+    around P1 moved on by P1 - P0; frame 3 (seen again at P3, 7.7 px from P1) the ROI around P1 with no motion;
+    frame 4 the ROI around P3 moved on by P1 - P0 again (the jump P3 - P1 across the loss is not a velocity). After
+    ``reset()`` the next frame reads no region, and the one after it the ROI around that frame's position with no
+    motion (the velocity is forgotten too)."""
+    h, w, r = 60, 80, 3.0
+    d = np.array([2.8, 1.6])
+    p0, p3, p5 = np.array([30.3, 30.6]), np.array([40.4, 29.9]), np.array([50.2, 35.7])
+    frames = [p0, p0 + d, None, p3, p3 + d, "reset", p5, p5 + d]
+    # per frame: no ROI (None), or (the frame whose detection it is around, its motion: "v01" = P1 - P0 as detected)
+    plan = [None, (0, "none"), (1, "v01"), (1, "none"), (3, "v01"), None, None, (6, "none")]
+    tr = MarkerTracker()
+    dets = {}
+    for k, (p, want) in enumerate(zip(frames, plan, strict=True)):
+        if isinstance(p, str):
+            tr.reset()
+            continue
+        det, regions, in_roi = _read(tr, _disk_image(h, w, [] if p is None else [(0, *p, r, None)]))
+        assert det.valid[0] == (p is not None), k
+        if p is not None:
+            assert_close(det.uv[0], p, SYNTH_MAX_PX, f"frame {k}")
+        dets[k] = det
+        if want is None:
+            assert regions == [], k
+            continue
+        around, motion = want
+        d_seen = (0.0, 0.0) if motion == "none" else dets[1].uv[0] - dets[0].uv[0]
+        roi = _stated_roi(dets[around].uv[0], dets[around].area_px[0], d_seen, h, w)
+        assert regions == [roi], (k, roi)
+        assert in_roi == (p is not None), k
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+@pytest.mark.parametrize("width", [2, 3])
+def test_tracker_window_narrower_than_3px_is_not_read(axis, width):
+    """A 4 x 4 px square marker (exact centre and area) moving fast toward the right (``axis`` 0) or bottom (1)
+    edge, then gone: its motion between frames 0 and 1 is chosen (from the known centres) so that frame 2's stated
+    window, predicted mostly past the edge, is exactly ``width`` px wide along that axis, ending at the edge. 3 px:
+    that window is read (nothing is found in it); 2 px: no ROI, no region read."""
+    h = w = 60
+    side, end = 4, 56  # frame 1's square: its centre 56 px along the axis, its last pixel 57 (2 px from the edge)
+    other = 26  # its first pixel along the other axis, in both frames
+
+    def centre(t):
+        c = [other + side / 2.0, other + side / 2.0]
+        c[axis] = t
+        return c
+
+    def square(t):
+        corner = [other, other]
+        corner[axis] = int(t - side / 2)
+        return _squares_image(h, w, [(0, *corner, side)])
+
+    def along(window):
+        return window[2 + axis] - window[axis]
+
+    def motion(step):
+        m = [0.0, 0.0]
+        m[axis] = float(step)
+        return m
+
+    step = next(s for s in range(1, 50) if along(_stated_window(centre(end), side * side, motion(s), h, w)) == width)
+    tr = MarkerTracker()
+    dets = [tr.detect(square(t)) for t in (end - step, end)]
+    for det, t in zip(dets, (end - step, end), strict=True):
+        assert det.valid[0] and det.area_px[0] == side * side
+        assert_close(det.uv[0], centre(t), 1e-9, "the square's centre")
+    d = dets[1].uv[0] - dets[0].uv[0]
+    window = _stated_window(dets[1].uv[0], dets[1].area_px[0], d, h, w)
+    assert along(window) == width and window[2 + axis] == (w, h)[axis]
+    det, regions, _ = _read(tr, _squares_image(h, w, []))
+    assert not det.valid[0]
+    assert regions == ([window] if width == 3 else [])
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+@pytest.mark.parametrize("where", ["inside", "at_1", "clipped"])
+def test_tracker_roi_near_edge_is_the_stated_rule(axis, where):
+    """The near edge of the ROI's inside rule (MarkerTracker: the blob more than a pixel from every ROI edge that is
+    not the image border), along ``axis`` (0: u, 1: v): a 4 x 4 px square seen in frame 0, then in frame 1 placed
+    with its first pixel at a given column (row) of frame 1's stated ROI (around frame 0's centre, no motion).
+    ``inside``: a ROI well inside the image (x0 > 1): the blob starting at x0 is searched in the whole image, at
+    x0 + 1 found in the ROI. ``at_1``: frame 0's square placed (searched from the known centres) where the ROI's
+    x0 is exactly 1: a blob at column 1 (the first one the border rule allows) is at the ROI's edge, which is not
+    the image border: searched in the whole image; at 2, found in the ROI. ``clipped``: the ROI clipped at the
+    image border (x0 = 0): a blob at column 1 is found in the ROI. Every detection is the square's centre."""
+    h, w, side, other = 60, 80, 4, 26
+
+    def centre(first):
+        c = [other + side / 2.0, other + side / 2.0]
+        c[axis] = first + side / 2.0
+        return c
+
+    def square(first):
+        corner = [other, other]
+        corner[axis] = first
+        return _squares_image(h, w, [(0, *corner, side)])
+
+    def near_edge(first):  # the stated ROI's x0 (y0) in frame 1 after the square at ``first`` in frame 0
+        return _stated_roi(centre(first), side * side, (0.0, 0.0), h, w)[axis]
+
+    start = {"inside": 30, "at_1": next(f for f in range(1, 40) if near_edge(f) == 1), "clipped": 3}[where]
+    lo = near_edge(start)
+    assert {"inside": lo > 1, "at_1": lo == 1, "clipped": lo == 0}[where], lo
+    cases = {"inside": [(lo, False), (lo + 1, True)], "at_1": [(1, False), (2, True)], "clipped": [(1, True)]}
+    for first, in_roi in cases[where]:
+        tr = MarkerTracker()
+        det0 = tr.detect(square(start))
+        assert_close(det0.uv[0], centre(start), 1e-9, "frame 0")
+        roi = _stated_roi(det0.uv[0], det0.area_px[0], (0.0, 0.0), h, w)  # from the detection
+        assert roi[axis] == lo
+        det, regions, found = _read(tr, square(first))
+        assert regions == [roi]
+        assert det.valid[0]
+        assert_close(det.uv[0], centre(first), 1e-9, f"{where} {first}")
+        assert found == int(in_roi), (axis, where, lo, first)
+
+
+@pytest.mark.parametrize("side", ["below", "right"])
+def test_tracker_roi_does_not_see_a_distractor_outside_it(side):
+    """A ROI is read as one block with the other markers' (the bounding box of the three stated ROIs), and each
+    marker is looked for in its own ROI only: frame 0 shows L, M, R (4 x 4 px squares, L far from the image's
+    top-left corner, M and R right of and below it so that the block extends past L's ROI); frame 1 adds a 2 x 2 px
+    red distractor (a quarter of L's weight) just ``below`` or ``right`` of L's stated ROI, inside the block. The
+    tracker reports L valid at its known centre (found in its ROI, which does not contain the distractor) while
+    detect_markers reports it ambiguous (the documented difference, MarkerTracker); a crop of the block larger than
+    L's ROI would see the distractor."""
+    h, w, s = 80, 120, 4
+    squares = [(0, 38, 28, s), (1, 78, 53, s), (2, 93, 23, s)]  # centres (40, 30), (80, 55), (95, 25)
+    tr = MarkerTracker()
+    det0 = tr.detect(_squares_image(h, w, squares))
+    assert det0.valid.all()
+    rois = [_stated_roi(det0.uv[k], det0.area_px[k], (0.0, 0.0), h, w) for k in range(3)]
+    x0, y0, x1, y1 = rois[0]
+    bx0, by0 = min(r[0] for r in rois), min(r[1] for r in rois)
+    bx1, by1 = max(r[2] for r in rois), max(r[3] for r in rois)
+    assert bx0 > 0 and by0 > 0 and bx1 > x1 + 2 and by1 > y1 + 2
+    dx, dy = (38, y1 + 1) if side == "below" else (x1 + 1, 28)  # the distractor's top-left pixel
+    if side == "below":  # within L's columns, past its rows, within the block
+        assert x0 <= dx and dx + 2 <= x1 and y1 < dy and dy + 2 <= by1
+    else:
+        assert y0 <= dy and dy + 2 <= y1 and x1 < dx and dx + 2 <= bx1
+    img = _squares_image(h, w, [*squares, (0, dx, dy, 2)])
+    before = tr.roi_detections
+    det = tr.detect(img)
+    assert det.valid.all() and tr.roi_detections - before == 3
+    assert_close(det.uv, [[40.0, 30.0], [80.0, 55.0], [95.0, 25.0]], 1e-9, "the squares' centres")
+    assert list(detect_markers(img).valid) == [False, True, True]
+
+
+@pytest.mark.parametrize("side", ["left", "top"])
+def test_border_rule_applies_to_the_marker_blob_not_a_speck(side):
+    """A 6 x 6 px marker well inside the image and one pixel of its colour on the image's ``left`` (top) edge (a
+    speck: 1/36 of its weight, under the tenth that would make it ambiguous): the border rule applies to the marker's
+    blob, the heaviest component, whose box is its own (not the box of every pixel of its colour): valid, at the
+    square's centre. The speck alone (the area limit lowered to admit it) is refused by the border rule."""
+    h, w = 40, 50
+    img = _squares_image(h, w, [(0, 20, 15, 6)])  # centre (23, 18)
+    speck, inner = ((17, 0), (17, 1)) if side == "left" else ((0, 22), (1, 22))  # (row, column)
+    img[speck] = (255, 0, 0)
+    det = detect_markers(img)
+    assert det.valid[0] and det.area_px[0] == 36.0
+    assert_close(det.uv[0], [23.0, 18.0], 1e-9, "the marker's centre")
+    img[15:21, 20:26] = 90
+    assert not detect_markers(img, params=DetectorParams(min_area_px=1.0)).valid[0]
+    img[speck], img[inner] = 90, (255, 0, 0)  # one pixel further in: valid
+    assert detect_markers(img, params=DetectorParams(min_area_px=1.0)).valid[0]
+
+
+def test_single_pixel_blob_has_axis_ratio_one():
+    """A blob of one pixel (the area limit lowered to admit it) has the same second moment along every axis (zero:
+    no extent beyond the pixelisation's, on both axes alike), so its axis ratio is 1: with the small-blob
+    elongation limit (fx None: expected elongation 1) just above 1 it is accepted, just below 1 refused; the
+    centroid is the pixel's centre."""
+    img = np.full((40, 50, 3), 90, np.uint8)
+    img[17, 23] = (255, 0, 0)
+    for factor, valid in ((1.0 + 1e-6, True), (1.0 - 1e-6, False)):
+        params = DetectorParams(min_area_px=1.0, small_elongation_margin=factor)
+        det = detect_markers(img, params=params)
+        assert det.area_px[0] == 1.0 and det.valid[0] == valid, factor
+        if valid:
+            assert_close(det.uv[0], [23.5, 17.5], 1e-9, "the pixel's centre")

@@ -166,7 +166,7 @@ def _detect_one(
     disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
     lam_max, lam_min = tr / 2.0 + disc, tr / 2.0 - disc
     # a sphere's image is an ellipse elongated radially by sqrt(1 + x^2 + y^2) (normalised coordinates x, y);
-    # pixelisation adds about 1/12 px^2 to each variance, removed before comparing
+    # pixelisation adds about 1/12 px^2 to each variance, removed before comparing (floored alike: 1 px has ratio 1)
     ratio = math.sqrt(max(lam_max - 1.0 / 12.0, 1e-12) / max(lam_min - 1.0 / 12.0, 1e-12))
     expected = 1.0 if fx is None else math.sqrt(1.0 + ((u - cx) / fx) ** 2 + ((v - cy) / fx) ** 2)
     small = area < params.small_blob_px
@@ -281,14 +281,19 @@ class _ArrayFrame:
 class MarkerTracker:
     """:func:`detect_markers` over a sequence of frames, each marker looked for in a region of interest (ROI).
 
-    A marker's ROI is a square around where it is expected: its last valid position, moved on by its image
-    velocity when the previous frame saw it too, of half side ``roi_radii`` blob radii plus ``roi_margin_px`` plus
-    half its last image motion [px]. The result is the whole-image detector's when the marker is found valid and
-    whole inside the ROI (its blob more than a pixel from every ROI edge that is not the image border: then its
-    connected component, weights and moments are those of the whole image). Otherwise (no ROI yet, nothing, a
-    clipped, split or partly hidden blob, a blob reaching the ROI's edge) the whole image is searched for it, as
-    ``detect_markers`` does. What a ROI cannot see is a second blob of the marker's colour far from it (a
-    distractor elsewhere in the image), which the whole-image detector would report as ambiguous.
+    A marker's ROI is a square around where it is expected: its last valid position moved on by its image motion d
+    [px], of half side ``roi_radii`` radii r = sqrt(area / pi) of its last blob plus ``roi_margin_px`` plus half the
+    length of d [px], its edges floored / ceiled to whole pixels and clipped to the image. d is the marker's image velocity when
+    the previous frame saw it, else 0; the velocity is its motion between the last two consecutive frames that both
+    saw it (0 until two have, after the start or :meth:`reset`; a jump across a frame that missed it is not one). A
+    window narrower than 3 px along either axis (a prediction mostly off the image) is no ROI. The result is the
+    whole-image detector's when the marker is found valid and whole inside the ROI (its blob more than a pixel from
+    every ROI edge that is not the image border: then its connected component, weights and moments are those of
+    the whole image). Otherwise (no ROI, nothing, a clipped, split or partly hidden blob, a blob reaching the ROI's
+    edge) the whole image is searched for it, as ``detect_markers`` does. What a ROI cannot see is a second blob of
+    the marker's colour outside it (a distractor elsewhere in the image), nor the part beyond its edge of one that
+    straddles it (only the part inside is weighed against the marker), which the whole-image detector may report as
+    ambiguous.
 
     ``roi_detections`` and ``full_detections`` count the markers found each way (for tests and profiling).
     """
