@@ -706,6 +706,32 @@ def test_tracker_roi_does_not_see_a_distractor_outside_it(side):
     assert list(detect_markers(img).valid) == [False, True, True]
 
 
+@pytest.mark.parametrize("side", ["below", "right"])
+def test_tracker_searches_the_whole_image_for_a_distractor_straddling_the_roi(side):
+    """A red 2 x 4 px distractor (8 px^2: 22 % of L's 6 x 6 px, over the tenth that makes L ambiguous) across the
+    ``below`` (``right``) edge of L's stated ROI, 2 px of it inside (6 %, under the tenth): the ROI holds a pixel
+    of L's colour on its edge, so L is searched in the whole image, where the whole distractor is weighed: L is
+    ambiguous (invalid), exactly as detect_markers reports it, and the tracker's detection is the whole image's."""
+    h, w, s = 80, 120, 6
+    squares = [(0, 37, 27, s), (1, 77, 52, s), (2, 92, 22, s)]  # centres (40, 30), (80, 55), (95, 25)
+    tr = MarkerTracker()
+    det0 = tr.detect(_squares_image(h, w, squares))
+    assert det0.valid.all()
+    x0, y0, x1, y1 = _stated_roi(det0.uv[0], det0.area_px[0], (0.0, 0.0), h, w)
+    # (row, column) slices of the distractor: one row (column) inside the ROI, three beyond its edge
+    rows, cols = (slice(y1 - 1, y1 + 3), slice(39, 41)) if side == "below" else (slice(29, 31), slice(x1 - 1, x1 + 3))
+    img = _squares_image(h, w, squares)
+    img[rows, cols] = (255, 0, 0)
+    inside = img[y0:y1, x0:x1]
+    red = (inside[..., 0] == 255) & (inside[..., 1] == 0)
+    assert red.sum() == 36 + 2, "the ROI holds L and 2 px of the distractor"
+    before = tr.roi_detections
+    det = tr.detect(img)
+    whole = detect_markers(img)
+    assert list(whole.valid) == [False, True, True]
+    assert list(det.valid) == [False, True, True]
+    assert tr.roi_detections - before == 2, "L was searched in the whole image"
+
 @pytest.mark.parametrize("side", ["left", "top"])
 def test_border_rule_applies_to_the_marker_blob_not_a_speck(side):
     """A 6 x 6 px marker well inside the image and one pixel of its colour on the image's ``left`` (top) edge (a

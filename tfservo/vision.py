@@ -109,14 +109,16 @@ def _dominance_of(planes: tuple[np.ndarray, ...], channel: int) -> np.ndarray:
 
 
 class _Blob(NamedTuple):
-    """One marker's detection: (u, v) [px], validity, weighted area [px^2] and the blob's bounding box (x0, y0,
-    width, height) [px] in the whole image (zeros when no blob)."""
+    """One marker's detection: (u, v) [px], validity, weighted area [px^2], the blob's bounding box (x0, y0,
+    width, height) [px] in the whole image (zeros when no blob) and ``extent``, the bounding box of every pixel of
+    the marker's colour that was searched (the blob and any other component: what a ROI must hold whole)."""
 
     u: float
     v: float
     valid: bool
     area: float
     box: tuple[int, int, int, int] = (0, 0, 0, 0)
+    extent: tuple[int, int, int, int] = (0, 0, 0, 0)
 
 
 def _detect_one(
@@ -146,14 +148,14 @@ def _detect_one(
     x_roi, y_roi = x_roi + x_off, y_roi + y_off  # from here on, coordinates in the whole image
     x0, y0, bw, bh = (int(stats[best, k]) for k in range(4))
     x0, y0 = x0 + x_roi, y0 + y_roi
-    box = (x0, y0, bw, bh)
+    box, extent = (x0, y0, bw, bh), (x_roi, y_roi, w_roi, h_roi)
     if area < params.min_area_px:
-        return _Blob(nan, nan, False, area, box)
+        return _Blob(nan, nan, False, area, box, extent)
     if n > 2 and float(np.partition(sums, -2)[-2]) > params.second_blob_ratio * sums[best - 1]:
-        return _Blob(nan, nan, False, area, box)
+        return _Blob(nan, nan, False, area, box, extent)
     b = params.border_px
     if x0 < b or y0 < b or x0 + bw > width - b or y0 + bh > height - b:
-        return _Blob(nan, nan, False, area, box)
+        return _Blob(nan, nan, False, area, box, extent)
 
     # sub-pixel weighted centroid and central moments of the blob (OpenCV's, weighted by w; pixel centres at
     # integer + 0.5)
@@ -171,7 +173,7 @@ def _detect_one(
     expected = 1.0 if fx is None else math.sqrt(1.0 + ((u - cx) / fx) ** 2 + ((v - cy) / fx) ** 2)
     small = area < params.small_blob_px
     if ratio > (params.small_elongation_margin if small else params.elongation_margin) * expected:
-        return _Blob(nan, nan, False, area, box)
+        return _Blob(nan, nan, False, area, box, extent)
     # an ellipse is centrally symmetric: its third moments vanish; a partly hidden blob is skewed. Along the
     # direction (c, s): E[d^3] = c^3 mu30 + 3 c^2 s mu21 + 3 c s^2 mu12 + s^3 mu03, var = c^2 mu20 + ...
     half_angle = 0.5 * math.atan2(2.0 * cuv, cuu - cvv)
@@ -184,12 +186,12 @@ def _detect_one(
         ) / total
         skew = max(skew, abs(third) / max(var, 1e-12) ** 1.5)
     if not small and skew > params.max_skewness:
-        return _Blob(nan, nan, False, area, box)
+        return _Blob(nan, nan, False, area, box, extent)
     if fx is not None and params.sphere_centroid:
         # a sphere's image is centred at x (1 + b^2): b^2 from the minor-axis variance b^2 / 4 (normalised)
         b2 = 4.0 * max(lam_min - 1.0 / 12.0, 0.0) / (fx * fx)
         u, v = cx + (u - cx) / (1.0 + b2), cy + (v - cy) / (1.0 + b2)
-    return _Blob(u, v, True, area, box)
+    return _Blob(u, v, True, area, box, extent)
 
 
 def _gap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> int:
@@ -290,10 +292,11 @@ class MarkerTracker:
     whole-image detector's when the marker is found valid and whole inside the ROI (its blob more than a pixel from
     every ROI edge that is not the image border: then its connected component, weights and moments are those of
     the whole image). Otherwise (no ROI, nothing, a clipped, split or partly hidden blob, a blob reaching the ROI's
-    edge) the whole image is searched for it, as ``detect_markers`` does. What a ROI cannot see is a second blob of
-    the marker's colour outside it (a distractor elsewhere in the image), nor the part beyond its edge of one that
-    straddles it (only the part inside is weighed against the marker), which the whole-image detector may report as
-    ambiguous.
+    edge) the whole image is searched for it, as ``detect_markers`` does. "Whole inside" holds for every pixel of
+    the marker's colour the ROI holds, not only its blob: a second blob of that colour reaching the ROI's edge (a
+    distractor straddling it, of which the ROI sees only a part) sends the search to the whole image too, where
+    all of it is weighed against the marker. What a ROI cannot see is a second blob of the marker's colour wholly
+    outside it (a distractor elsewhere in the image), which the whole-image detector would report as ambiguous.
 
     ``roi_detections`` and ``full_detections`` count the markers found each way (for tests and profiling).
     """
@@ -352,7 +355,7 @@ class MarkerTracker:
             crop = block[y0 - by0 : y1 - by0, x0 - bx0 : x1 - bx0]
             w = _dominance_of(_planes(crop), POINT_CHANNELS[name])
             blob = _detect_one(w, params, fx, cx, cy, (x0, y0), (height, width))
-            bx, by, bw, bh = blob.box
+            bx, by, bw, bh = blob.extent  # the blob and any other pixel of its colour in the ROI
             inside = (
                 (bx > x0 or x0 == 0)
                 and (by > y0 or y0 == 0)
