@@ -285,18 +285,19 @@ class MarkerTracker:
 
     A marker's ROI is a square around where it is expected: its last valid position moved on by its image motion d
     [px], of half side ``roi_radii`` radii r = sqrt(area / pi) of its last blob plus ``roi_margin_px`` plus half the
-    length of d [px], its edges floored / ceiled to whole pixels and clipped to the image. d is the marker's image velocity when
-    the previous frame saw it, else 0; the velocity is its motion between the last two consecutive frames that both
-    saw it (0 until two have, after the start or :meth:`reset`; a jump across a frame that missed it is not one). A
-    window narrower than 3 px along either axis (a prediction mostly off the image) is no ROI. The result is the
-    whole-image detector's when the marker is found valid and whole inside the ROI (its blob more than a pixel from
-    every ROI edge that is not the image border: then its connected component, weights and moments are those of
-    the whole image). Otherwise (no ROI, nothing, a clipped, split or partly hidden blob, a blob reaching the ROI's
-    edge) the whole image is searched for it, as ``detect_markers`` does. "Whole inside" holds for every pixel of
-    the marker's colour the ROI holds, not only its blob: a second blob of that colour reaching the ROI's edge (a
-    distractor straddling it, of which the ROI sees only a part) sends the search to the whole image too, where
-    all of it is weighed against the marker. What a ROI cannot see is a second blob of the marker's colour wholly
-    outside it (a distractor elsewhere in the image), which the whole-image detector would report as ambiguous.
+    length of d [px], its edges floored / ceiled to whole pixels and clipped to the image. d is the marker's image
+    velocity when the previous frame saw it, else 0; the velocity is its motion between the last two consecutive
+    frames that both saw it (0 until two have, after the start or :meth:`reset`; a jump across a frame that missed
+    it is not one). A window narrower than 3 px along either axis (a prediction mostly off the image) is no ROI. The
+    result is the whole-image detector's when the marker is found valid and whole inside the ROI (its blob more than
+    a pixel from every ROI edge that is not the image border: then its connected component, weights and moments are
+    those of the whole image). Otherwise (no ROI, nothing, a clipped, split or partly hidden blob, a blob reaching
+    the ROI's edge) the whole image is searched for it, as ``detect_markers`` does. "Whole inside" holds for every
+    pixel of the marker's colour the ROI holds, not only its blob: a second blob of that colour reaching the ROI's
+    edge (a distractor straddling it, of which the ROI sees only a part) sends the search to the whole image too,
+    where all of it is weighed against the marker. What a ROI cannot see is a second blob of the marker's colour
+    wholly outside it (a distractor elsewhere in the image), which the whole-image detector would report as
+    ambiguous.
 
     ``roi_detections`` and ``full_detections`` count the markers found each way (for tests and profiling).
     """
