@@ -732,6 +732,7 @@ def test_tracker_searches_the_whole_image_for_a_distractor_straddling_the_roi(si
     assert list(det.valid) == [False, True, True]
     assert tr.roi_detections - before == 2, "L was searched in the whole image"
 
+
 @pytest.mark.parametrize("side", ["left", "top"])
 def test_border_rule_applies_to_the_marker_blob_not_a_speck(side):
     """A 6 x 6 px marker well inside the image and one pixel of its colour on the image's ``left`` (top) edge (a
