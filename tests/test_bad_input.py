@@ -199,6 +199,30 @@ def test_limits_can_be_raised_explicitly():
     assert len(scenario.from_dict(dict(with_motion, limits={"max_segments": 1001})).target.motion.segments) == 1001
 
 
+def test_substep_limit_counts_the_finest_internal_step():
+    """``limits.max_substeps``: the run's finest steps, not only its control steps: at rate_hz 1e-6 a 1e6 s run
+    is one control step, yet 5e8 MuJoCo physics steps of 2 ms (the MJCF's) or 2e8 target-motion sub-steps of
+    5 ms on the kinematic backend: refused, naming the step; a scenario may raise the limit, and a shorter
+    physics.timestep is counted."""
+    base = dict(yaml.safe_load(fig4_with()), duration=1e6, recording={"enabled": False})
+    slow = dict(base, controller=dict(base["controller"], rate_hz=1e-6))
+    with pytest.raises(scenario.ScenarioError, match=r"5e\+08 steps, over limits.max_substeps = 100000000"):
+        scenario.from_dict(dict(slow, backend="mujoco"))
+    with pytest.raises(scenario.ScenarioError, match=r"in steps of 0.002 s \(the physics timestep\)"):
+        scenario.from_dict(dict(slow, backend="mujoco"))
+    raised = dict(slow, backend="mujoco", limits={"max_substeps": 500_000_000})
+    assert scenario.from_dict(raised).limits.max_substeps == 500_000_000
+    finer = dict(raised, physics={"timestep": 0.001})
+    with pytest.raises(scenario.ScenarioError, match=r"1e\+09 steps"):
+        scenario.from_dict(finer)
+    expression = {"kind": "expression", "c_r": ["0.1", "0", "0"], "until": 1e6}
+    with pytest.raises(scenario.ScenarioError, match=r"\(target.motion.max_step_s\) is 2e\+08 steps"):
+        scenario.from_dict(dict(slow, target={"motion": expression}))
+    assert scenario.from_dict(slow).duration == 1e6  # kinematic, constant segments: integrated exactly, 1 step
+    # the shipped scenarios are far inside it: a 90 s MuJoCo run is 45,000 physics steps
+    assert scenario.from_dict(dict(base, backend="mujoco", duration=90.0)).duration == 90.0
+
+
 def test_output_size_limit():
     """A rendered 4096x4096 camera recorded at 30 Hz for 60 s: ~2.0 GB of JPEGs (a byte per 4 pixels) estimated,
     over the 4000 MB default; without the recording, or with image_every, it fits."""

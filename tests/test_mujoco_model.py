@@ -33,6 +33,7 @@ from tfservo.worlds.mujoco_world import (
     robot_params,
     warnings_of,
 )
+from tfservo.worlds.physics import MJCF_TIMESTEP_S
 
 GEOM = Geometry()
 INTR = Intrinsics(640, 480, 90.0)
@@ -325,7 +326,7 @@ def test_the_mjcf_as_written_is_the_default_scenario(mj):
         "numeric_data",
     ):
         assert_close(getattr(built, name), getattr(raw, name), 1e-9, name)
-    assert built.opt.timestep == raw.opt.timestep
+    assert built.opt.timestep == raw.opt.timestep == MJCF_TIMESTEP_S  # the limits' value before loading
 
 
 def test_an_inconsistent_mjcf_is_an_error(mj, tmp_path, monkeypatch):

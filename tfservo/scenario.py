@@ -33,7 +33,7 @@ from pydantic import (
 from . import bounds, expr, golden, yamlio
 from .faults import Faults
 from .registry import REGISTRY
-from .worlds.physics import PhysicsParams
+from .worlds.physics import MJCF_TIMESTEP_S, PhysicsParams
 
 #: Input limits (the values explain themselves in their error messages)
 MAX_NAME_CHARS = 64  #: a run's name (it names a directory)
@@ -376,6 +376,10 @@ class Limits(_Strict):
     #: the max_steps default's 2.4 GB estimate (1.2 GB measured), so it binds on long recorded image streams
     max_output_mb: PosFloat = 4000.0
     max_segments: Annotated[int, Field(ge=1)] = 1000  #: motion segments (a longer c_r(t): ``kind: csv``)
+    #: the run's finest internal steps, ceil(duration / the shortest of: the control period, the MuJoCo physics
+    #: timestep, the target motion's integration sub-step): what a very low control rate would otherwise hide
+    #: (rate_hz 1e-6 for 1e6 s is one control step and 5e8 physics steps); 1e8 is 55 h of MuJoCo at 2 ms
+    max_substeps: Annotated[int, Field(ge=1)] = 100_000_000
 
 
 class Recording(_Strict):
@@ -503,6 +507,20 @@ class Scenario(_Strict):
             raise ValueError(
                 f"duration: {self.duration:g} s at controller.rate_hz {self.controller.rate_hz:g} is {steps:.3g} "
                 f"control steps, over limits.max_steps = {lim.max_steps} (raise it to run longer)"
+            )
+        finest = [(1.0 / self.controller.rate_hz, "the control period")]
+        if self.backend == "mujoco":
+            dt = self.physics.timestep if self.physics.timestep is not None else MJCF_TIMESTEP_S
+            finest.append((dt, "the physics timestep"))
+        sub = getattr(self.target.motion, "max_step_s", None)
+        if sub is not None and (getattr(self.target.motion, "interpolation", "linear") == "linear"):
+            finest.append((float(sub), "target.motion.max_step_s"))
+        dt_min, what = min(finest)
+        substeps = math.ceil(self.duration / dt_min)
+        if substeps > lim.max_substeps:
+            raise ValueError(
+                f"duration: {self.duration:g} s in steps of {dt_min:g} s ({what}) is {substeps:.3g} steps, over "
+                f"limits.max_substeps = {lim.max_substeps} (raise it to run longer)"
             )
         motion = self.target.motion
         if isinstance(motion, SegmentsSpec) and len(motion.segments) > lim.max_segments:

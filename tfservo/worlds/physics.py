@@ -18,6 +18,10 @@ from typing import Any
 
 from pydantic import ConfigDict
 
+#: ``models/scene.xml``'s ``option/timestep`` [s] (tests/test_mujoco_model.py checks it against the compiled
+#: model), for limits known before a model is loaded (``limits.max_substeps``)
+MJCF_TIMESTEP_S = 0.002
+
 
 def _check_positive(name: str, value: object, allow_zero: bool = False) -> None:
     """Raise ValueError naming ``physics.<name>`` unless ``value`` is a finite number > 0 (>= 0 if allowed)."""
@@ -46,7 +50,8 @@ class PhysicsParams:
     __pydantic_config__ = ConfigDict(extra="forbid")  # unknown keys in a scenario's physics: are errors
 
     timestep: float | None = None
-    """Physics step [s] (``option/timestep``), independent of the control and camera rates."""
+    """Physics step [s] (``option/timestep``), independent of the control and camera rates (default: the MJCF's,
+    :data:`MJCF_TIMESTEP_S`)."""
     wheel_radius: float | None = None
     """Wheel radius r [m] (the wheels' contact spheres); also the height of F_m (the axle) above the floor.
     The camera height is kept: the mast follows."""
