@@ -74,12 +74,16 @@ class TransverseFunction:
         out[..., :, 2] = -self.A(alpha)
         return out
 
-    def _refined_max(self, fun: Callable[[np.ndarray], np.ndarray]) -> float:
-        """max over the circle of a smooth scalar function: grid bracket, then a golden-section refinement to
-        |d alpha| <= 1e-12 (the function is flat at its maximum, so the value is exact to rounding)."""
+    @staticmethod
+    def _refined_max(fun: Callable[[np.ndarray], np.ndarray]) -> float:
+        """max over the circle of a smooth 2 pi-periodic scalar function: the best point of the grid, bracketed by
+        its two neighbours on the circle (across +-pi too: the bracket is not clipped to [-pi, pi]), then a
+        golden-section refinement to |d alpha| <= 1e-12 (the function is flat at its maximum, so the value is exact
+        to rounding)."""
         vals = fun(_GRID)
         i = int(np.argmax(vals))
-        lo, hi = float(_GRID[max(i - 1, 0)]), float(_GRID[min(i + 1, len(_GRID) - 1)])
+        step = float(_GRID[1] - _GRID[0])
+        lo, hi = float(_GRID[i]) - step, float(_GRID[i]) + step
 
         def val(a: float) -> float:
             return float(fun(np.asarray(a)))
