@@ -89,6 +89,21 @@ def test_visibility(g, expect):
     assert sensor.visible(GEOM.g_ts(np.array(g, float), 0.0), GEOM.points_t, INTR).tolist() == expect
 
 
+def test_visibility_is_the_bearing_within_the_half_fov():
+    """A point is visible when in front (X > 0 in F_s) and its bearing |Y / X| is at most tan(fovx / 2) = 1 for a
+    90 deg image: the camera at F_t's origin (g_ts = identity, so F_s coordinates are the points'), points near
+    and far on both sides of the 45 deg lines, and one behind."""
+    g_ts = np.zeros(3)
+    near_far = np.array([[0.5, 0.6], [2.0, 1.9], [1.0, -0.99]])  # bearings 1.2 (out), 0.95, 0.99 (in)
+    assert sensor.visible(g_ts, near_far, INTR).tolist() == [False, True, True]
+    sides = np.array([[3.0, -3.3], [0.2, 0.19], [-1.0, 0.0]])  # 1.1 (out), 0.95 (in, 0.2 m away), behind
+    assert sensor.visible(g_ts, sides, INTR).tolist() == [False, True, False]
+    narrow = sensor.Intrinsics(640, 480, 60.0)  # tan(30 deg) = 0.577
+    assert sensor.visible(g_ts, np.array([[2.0, 1.1], [2.0, 1.2], [2.0, -1.1]]), narrow).tolist() == [
+        True, False, True,
+    ]  # fmt: skip
+
+
 def test_pan_moves_signal_right():
     """Positive (CCW) pan turns the optical axis left, so the points move right: d m / d xi < 0 (metric)."""
     _, J_xi = sensor.jacobians(np.zeros(3), 0.0, GEOM)
