@@ -126,7 +126,7 @@ class RunningMetrics:
         rest_excursion = rest_speed = None
         at_rest = False
         win_t, win_om = self._win_t, self._win_om
-        if self.t_last - self.t0 >= REST_WINDOW_S and len(win_t) >= 2:
+        if self.t_last - self.t0 >= REST_WINDOW_S - 1e-9 and len(win_t) >= 2:  # t = k dt: rounding-tolerant
             rest_excursion = float(se2.norm(se2.between(win_om[-1], win_om)).max())
             d = np.diff(win_om, axis=0)
             rest_speed = float((np.hypot(d[:, 0], d[:, 1]) / np.diff(win_t)).max())
@@ -229,9 +229,14 @@ def unevaluable_checks(expect: Expect, duration: float) -> list[str]:
     run: e.g. ``--set duration=10`` below the settle time ``max_norm_g_after.t``. Empty when every check can be."""
     out = []
     a = expect.max_norm_g_after
-    if a is not None and a.t >= duration:
-        names = "max_norm_g_after" + (" and segments_max_norm_g" if expect.segments_max_norm_g is not None else "")
-        out.append(f"{names}: the run lasts {duration:g} s and the check starts at t = {a.t:g} s")
+    if a is not None:
+        # as run_checks: max_norm_g_after takes the samples at t >= a.t, so a run that lasts a.t still has its last
+        # one; segments_max_norm_g needs a segment that goes on past a.t
+        late = ["max_norm_g_after"] if a.t > duration else []
+        if expect.segments_max_norm_g is not None and a.t >= duration:
+            late.append("segments_max_norm_g")
+        if late:
+            out.append(f"{' and '.join(late)}: the run lasts {duration:g} s and the check starts at t = {a.t:g} s")
     for name in ("at_rest", "rest_excursion"):
         if getattr(expect, name) is not None and duration < REST_WINDOW_S:
             out.append(f"{name}: needs the last {REST_WINDOW_S:g} s of a run, the run lasts {duration:g} s")
