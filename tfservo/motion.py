@@ -14,7 +14,7 @@ motion implements the :class:`tfservo.interfaces.Motion` protocol:
   (piecewise-constant, exact) or linearly interpolated between rows.
 
 After its script a motion is still (c_r = 0). ``cr_max`` is ||c_r||_max of Proposition IV.1 over [0, duration]:
-exact for piecewise-constant motions, sampled (``CR_MAX_SAMPLES`` points plus the sub-step grid) otherwise.
+exact for piecewise-constant motions, sampled (``CR_MAX_SAMPLES`` points, or the sub-step grid where finer) otherwise.
 """
 
 from __future__ import annotations
@@ -107,7 +107,8 @@ class SegmentsMotion:
         return all(not any(s.c_r or ()) for s in self.script)
 
     def cr_max(self, duration: float = math.inf) -> float:
-        """||c_r||_max over [0, duration] (Proposition IV.1), the Euclidean norm of DESIGN.md."""
+        """||c_r||_max over [0, duration] (Proposition IV.1), the Euclidean norm of DESIGN.md: the largest of the
+        segments starting before ``duration`` (one starting at it never acts on the run, as in :meth:`segments`)."""
         return max([float(np.linalg.norm(s.c_r or (0.0, 0.0, 0.0))) for s in self.script if s.t0 < duration] + [0.0])
 
     def segments(self, duration: float) -> tuple[Segment, ...]:
@@ -115,7 +116,8 @@ class SegmentsMotion:
         return _cover(self.script, duration)
 
     def integrate(self, g_or: np.ndarray, t: float, dt: float) -> np.ndarray:
-        """Exact g_or(t + dt) = g_or(t) prod exp(dt_i c_r,i), splitting at segment boundaries."""
+        """Exact g_or(t + dt) = g_or(t) prod exp(dt_i c_r,i), splitting at segment boundaries (g_or itself from
+        the script's end on)."""
         if not self.script or t >= self.script[-1].t1:
             return g_or  # still: nothing to integrate
         o = kernels.SCALAR
@@ -155,7 +157,8 @@ class FunctionMotion:
         return np.asarray(self.function(t), dtype=float).reshape(3)
 
     def cr_max(self, duration: float = math.inf) -> float:
-        """||c_r||_max over [0, min(duration, t_end)], sampled (CR_MAX_SAMPLES points, the sub-step grid, breaks)."""
+        """||c_r||_max over [0, t1 = min(duration, t_end)], sampled on max(CR_MAX_SAMPLES, t1 / max_step_s + 1)
+        evenly spaced points of [0, t1] (the sub-step grid k max_step_s where that is finer) and at the breaks."""
         t1 = min(duration, self.t_end)
         if not math.isfinite(t1):
             raise ValueError("cr_max of an endless motion needs a finite duration")
@@ -168,7 +171,9 @@ class FunctionMotion:
         return _cover([Segment(0.0, self.t_end, None, self.label)], duration)
 
     def integrate(self, g_or: np.ndarray, t: float, dt: float) -> np.ndarray:
-        """g_or(t + dt) by the midpoint rule g <- g exp(h c_r(t + h/2)), h <= max_step_s, split at t_end."""
+        """g_or(t + dt) by the midpoint rule g <- g exp(h c_r(t + h/2)) on the fewest equal sub-steps h <= max_step_s
+        (to 1e-9 of it: the rounding of the ratio) of each part of [t, t + dt] split at the breaks and t_end (from
+        t_end on: g_or itself, unchanged)."""
         if t >= self.t_end:
             return g_or
         g = (float(g_or[0]), float(g_or[1]), float(g_or[2]))
