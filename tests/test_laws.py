@@ -263,6 +263,9 @@ SAT_CASES = [
     (0.2, 0.1, 1.0, 1.0, 1.0, 0.2),  # nothing binds: scale 1
     (0.5, 0.0, 0.5, 0.3, 0.5, 0.2),  # exactly on the limits: scale 1
     (0.0, 0.0, 0.1, 0.1, 0.1, 0.2),  # zero command
+    (0.8, 0.1, 0.5, None, None, 0.2),  # |v1| < 1 over a limit < 1: the ratio 0.625, not 0.5 / max(|v1|, 1)
+    (0.1, -0.8, None, 0.5, None, 0.2),  # |v2| < 1 over a limit < 1
+    (0.4, 0.5, None, None, 0.3, 0.2),  # a rim speed < 1 over a limit < 1
 ]
 
 

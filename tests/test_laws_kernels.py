@@ -74,3 +74,51 @@ def test_a_marker_behind_or_at_the_lens_is_not_detected():
     assert not _detected(-2.0, 0.0, 640, 480, 1.0, 1.0)
     assert not _detected(0.5 * R, 0.0, 640, 480, 1.0, 1.0)
     assert _detected(2.0, 0.0, 640, 480, 1.0, 1.0)
+
+
+@pytest.mark.parametrize("X", [0.1, 0.2, 0.5])
+def test_a_near_marker_on_the_axis_images_as_its_angular_radius(X):
+    """On the optical axis the sphere's image is a disk of radius f_x tan(asin(R / X)) (the cone of rays tangent
+    to it): detected exactly when its area pi r^2 reaches the limit (markers 0.1 to 0.5 m away, where R / X is
+    not small: 18 to 200 px in radius)."""
+    r = FX * math.tan(math.asin(R / X))
+    area = math.pi * r * r
+    W = H = 2.0 * (r + 20.0)
+    assert _detected(X, 0.0, W, H, area * (1 - 1e-6), 1.0)
+    assert not _detected(X, 0.0, W, H, area * (1 + 1e-6), 1.0)
+    assert _detected(X, 0.0, W, 2.0 * (r + 1.0) + 1e-6, 1.0, 1.0)  # its vertical extent: r
+    assert not _detected(X, 0.0, W, 2.0 * (r + 1.0) - 1e-6, 1.0, 1.0)
+
+
+def test_a_solve_that_fails_on_arithmetic_keeps_its_start():
+    """``model_based`` with SCALAR: a warm start where a target point lies exactly abeam of the camera (X = 0 in
+    F_s: phi_s = Y / X divides by zero) fails, not converged, and returns the warm start unchanged (the docstring:
+    an arithmetic error is a failure, as the non-finite value it makes with VECTOR is)."""
+    g0 = (0.3, -0.2, 0.0)  # the camera at (0.3, -0.2) in F_t facing +x (g_tr = identity, no mount offset)
+    model = kernels.SensorModel(points=((0.3, 0.05), (1.3, -0.2), (1.0, -0.5)), g_tr=(0.0, 0.0, 0.0), d=0.0,
+                                lateral=0.0)  # fmt: skip  # L at X = 0.3 - 0.3 = 0 exactly
+    g, ok = kernels.model_based(kernels.SCALAR, model, (0.1, 0.0, -0.1), 0.0, g0, 10, 1e-10)
+    assert not ok
+    assert tuple(g) == g0
+
+
+@pytest.mark.parametrize("bad", [0, 1, 2])
+def test_a_member_with_a_non_finite_signal_keeps_its_start(bad):
+    """VECTOR, 20 members (arrays, not the scalar tail): a member whose signal has a NaN in component ``bad`` has a
+    non-finite residual there and stops at once, not converged, keeping its warm start (the docstring: a member
+    that stops keeps its g); the others converge to their poses."""
+    from tfservo import sensor
+
+    geom = sensor.Geometry()
+    model = kernels.SensorModel.of(geom)
+    rng = np.random.default_rng(bad)
+    g_true = rng.uniform([-0.5, -0.3, -0.2], [0.5, 0.3, 0.2], (20, 3))
+    xi = rng.uniform(-0.2, 0.2, 20)
+    s = sensor.phi_s(g_true, xi, geom)
+    s[3, bad] = math.nan
+    start = g_true + rng.normal(0.0, 0.01, (20, 3))
+    g, ok = kernels.model_based(kernels.VECTOR, model, tuple(s.T), xi, tuple(start.T), 30, 1e-10)
+    g = np.array(g).T
+    assert not ok[3] and ok[np.arange(20) != 3].all()
+    assert np.array_equal(g[3], start[3])
+    np.testing.assert_allclose(g[np.arange(20) != 3], g_true[np.arange(20) != 3], atol=1e-9)
