@@ -22,7 +22,7 @@ STEP = float(_GRID[1] - _GRID[0])  # the grid's spacing [rad]
         float(_GRID[400]) - STEP / 3,  # just left of one
         -math.pi + STEP / 3,  # next to -pi, inside the first cell
         math.pi - STEP / 3,  # next to +pi: on the circle, the grid's best point is -pi (index 0), across the seam
-        -math.pi - STEP / 3 + 2 * math.pi - 1e-9,  # the same from the other side
+        -math.pi - STEP / 3,  # the same peak written on the other side of the seam (below -pi)
     ],
 )
 def test_refined_max_finds_a_maximum_anywhere_on_the_circle(a0):
