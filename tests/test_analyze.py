@@ -1,4 +1,4 @@
-"""The theory known before a run (tfservo.theory, tfservo analyze): every number against an independent
+"""The theory known before a run (tfservo.runner.theory, tfservo analyze): every number against an independent
 computation or a run that shows it right, and each test fails for a plausible bug."""
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ import scipy.integrate
 from conftest import SCENARIOS, run
 
 import tfservo
-from tfservo import bounds, kernels, scenario, se2, sensor, theory
+from tfservo.laws import kernels, se2, sensor
+from tfservo.runner import bounds, scenario, theory
 
 FIG5 = SCENARIOS / "fig5_pan_moving_target.yaml"
 NON_NORMAL_K = "[[-0.5, 3.0, 0.0], [0.0, -0.5, 0.0], [0.0, 0.0, -0.5]]"
@@ -202,7 +203,7 @@ def test_bound_names_and_the_renamed_gamma1():
     with pytest.raises(ValueError, match="gamma1_observed"):
         bounds.parse("eps_f / (1 - gamma1)")
     # a quantity the theory does not give (None) fails a check instead of passing
-    from tfservo import metrics
+    from tfservo.runner import metrics
 
     m = {"theory": {"prop41_prior": None}, "final_norm_g": 0.1}
     (c,) = metrics.run_checks(scenario.Expect(final_norm_g={"le": "prop41_prior"}), m)

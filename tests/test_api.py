@@ -10,10 +10,10 @@ import pytest
 from conftest import ROOT, SCENARIOS, assert_close
 
 import tfservo
-from tfservo import scenario
-from tfservo.build import geometry
-from tfservo.trajectory import COLUMNS
-from tfservo.worlds.kinematic import KinematicWorld
+from tfservo.parts.worlds.kinematic import KinematicWorld
+from tfservo.runner import scenario
+from tfservo.runner.build import geometry
+from tfservo.runner.trajectory import COLUMNS
 
 
 def _fig4(*overrides: str) -> tfservo.Scenario:
@@ -44,7 +44,7 @@ class SpyEstimator:
     """A user estimator: eq. (15) with the analytic Jacobian at the reference, and a log of what it was given."""
 
     def __init__(self, ctx: tfservo.BuildContext, gain: float = 1.0) -> None:
-        from tfservo import sensor
+        from tfservo.laws import sensor
 
         self.geom, self.gain, self.calls = ctx.geometry, gain, []
         self.s_star = sensor.phi_s(np.zeros(3), 0.0, self.geom)
@@ -244,7 +244,7 @@ def test_registry_lookup_does_not_import_mujoco():
 def test_figure_does_not_touch_pyplot(tmp_path):
     """The figure is drawn on a bare Figure (Agg via savefig): no GUI backend is chosen for a notebook."""
     code = (
-        "import sys, numpy as np; from tfservo.figures import plot_run;"
+        "import sys, numpy as np; from tfservo.apps.figures import plot_run;"
         "t = np.linspace(0, 1, 20); tr = {k: np.zeros(20) for k in ('norm_g', 'norm_zhat', 'om_x', 'om_y',"
         " 'om_theta', 'or_x', 'or_y', 'or_theta', 'ghat_x', 'ghat_y', 'ghat_theta')}; tr['t'] = t;"
         f"plot_run(tr, {str(tmp_path / 'f.png')!r}, title='x', eps_f=0.3);"

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS, run
 
-from tfservo import scenario, se2
-from tfservo.build import geometry
+from tfservo.laws import se2
+from tfservo.runner import scenario
+from tfservo.runner.build import geometry
 
 
 def _scn(backend: str, **camera):
@@ -69,7 +70,7 @@ def test_mujoco_closed_loop_rendered_camera():
 def test_mujoco_calibration_sources_agree_with_the_model(source):
     """Calibration in the world (section V teleport, section VI odometry) recovers the analytic Jacobian up to the
     finite-displacement error (dg = 0.02) and the rendered detection error."""
-    from tfservo import sensor
+    from tfservo.laws import sensor
 
     scn = scenario.load(
         SCENARIOS / "mujoco_fig4_pan_fixed_target.yaml",
@@ -88,7 +89,7 @@ def test_mujoco_default_saturation_is_the_robots_wheel_limit():
     speed |v1| + |v2| track / 2 <= r omega_max (the diamond of CommandLimits). The rendered Fig. 4 scenario then
     runs; with no saturation at all the platform outruns its wheels and the camera loses the target (t ~ 5.7 s)."""
     import tfservo
-    from tfservo.control import TFController, gain_matrix
+    from tfservo.parts.control import TFController, gain_matrix
 
     scn = scenario.load(
         SCENARIOS / "mujoco_fig4_pan_fixed_target.yaml",

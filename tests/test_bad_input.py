@@ -16,7 +16,8 @@ import pytest
 import yaml
 from conftest import SCENARIOS
 
-from tfservo import cli, scenario, sweep, yamlio
+from tfservo.apps import cli, sweep
+from tfservo.runner import scenario, yamlio
 
 FIG4 = SCENARIOS / "fig4_pan_fixed_target.yaml"
 FAST = ["--no-record", "--set", "recording.figure=false", "--set", "duration=0.5"]
@@ -309,7 +310,7 @@ def test_connect_to_an_absent_viewer_fails_fast(capsys, tmp_path):
 
 # ------------------------------------------------------------------------------------------------ exit codes
 def test_unexpected_error_exit_3_with_error_log(capsys, tmp_path, monkeypatch):
-    from tfservo import api
+    from tfservo.apps import api
 
     def broken(*a, **k):
         raise ZeroDivisionError("planted")
@@ -326,7 +327,7 @@ def test_unexpected_error_exit_3_with_error_log(capsys, tmp_path, monkeypatch):
 
 def test_a_failure_after_the_loop_is_exit_3_not_2(capsys, tmp_path, monkeypatch):
     """A full disk while writing metrics.json (after the loop): the run failed, it was not bad input."""
-    from tfservo import simulation
+    from tfservo.runner import simulation
 
     def full(self, *a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")

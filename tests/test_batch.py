@@ -1,4 +1,4 @@
-"""The batched kinematic path against single runs: the same equations (tfservo.kernels), equal to 1e-12."""
+"""The batched kinematic path against single runs: the same equations (tfservo.laws.kernels), equal to 1e-12."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS, assert_close, run
 
-from tfservo import batch, kernels, scenario, sensor
+from tfservo.laws import kernels, sensor
+from tfservo.runner import batch, scenario
 
 KINEMATIC = sorted(
     p.stem
@@ -95,7 +96,7 @@ MODEL_BASED = {
 
 @pytest.mark.parametrize(("case", "tail"), [(case, 0) for case in MODEL_BASED] + [("max_iter_3", 2)])
 def test_model_based_batch_equals_single_runs(case, tail, monkeypatch):
-    """The batched Gauss-Newton (tfservo.kernels.model_based on arrays) follows each member's single run to 1e-12:
+    """The batched Gauss-Newton (tfservo.laws.kernels.model_based on arrays) follows each member's single run to 1e-12:
     the same warm starts, iterations, stopping rule and failures (held estimates, estimator_failures). ``tail``:
     the members left when the iterations go on with floats (0: arrays throughout; 2: both within a solve)."""
     monkeypatch.setattr(kernels, "GN_SCALAR_TAIL", tail)

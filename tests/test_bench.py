@@ -6,7 +6,7 @@ import numpy as np
 from conftest import SCENARIOS
 
 import tfservo
-from tfservo import bench
+from tfservo.apps import bench
 
 
 def _case(**kw):

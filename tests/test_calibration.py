@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS, run
 
-from tfservo import calibration, scenario, se2, sensor
-from tfservo.camera import ProjectionCamera
-from tfservo.motion import STILL
-from tfservo.worlds.kinematic import KinematicWorld
+from tfservo.laws import se2, sensor
+from tfservo.parts import calibration
+from tfservo.parts.camera import ProjectionCamera
+from tfservo.parts.motion import STILL
+from tfservo.parts.worlds.kinematic import KinematicWorld
+from tfservo.runner import scenario
 
 GEOM = sensor.Geometry()
 INTR = sensor.Intrinsics(640, 480, 90.0)

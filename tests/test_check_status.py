@@ -7,11 +7,12 @@ import pytest
 from conftest import SCENARIOS
 
 import tfservo
-from tfservo import cli, metrics, scenario
-from tfservo.metrics import FAIL, NOT_EVALUATED, PASS
-from tfservo.motion import SegmentsMotion
-from tfservo.suite import run_suite
-from tfservo.trajectory import COLUMNS
+from tfservo.apps import cli
+from tfservo.apps.suite import run_suite
+from tfservo.parts.motion import SegmentsMotion
+from tfservo.runner import metrics, scenario
+from tfservo.runner.metrics import FAIL, NOT_EVALUATED, PASS
+from tfservo.runner.trajectory import COLUMNS
 
 FIG3 = SCENARIOS / "fig3_fixed_pan_fixed_target.yaml"
 # fig3 checks max ||g|| from t = 30 s and at_rest: a 3 s run can evaluate neither; its final_norm_zhat bound (1e-3)

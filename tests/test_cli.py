@@ -9,7 +9,8 @@ import pytest
 import yaml
 from conftest import SCENARIOS, run
 
-from tfservo import COLUMNS, scenario
+from tfservo import COLUMNS
+from tfservo.runner import scenario
 
 FAST = ["--set", "duration=8", "--set", "recording.figure=false", "--no-record"]
 

@@ -6,8 +6,10 @@ from conftest import SCENARIOS, assert_close, run
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tfservo import control, scenario, se2
-from tfservo.transverse import NotTransverseError, TransverseFunction
+from tfservo.laws import se2
+from tfservo.laws.transverse import NotTransverseError, TransverseFunction
+from tfservo.parts import control
+from tfservo.runner import scenario
 
 TF = TransverseFunction(0.3, 1.0)
 

@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from tfservo import calibration, estimators, se2, sensor
-from tfservo.camera import ProjectionCamera
-from tfservo.motion import STILL
-from tfservo.worlds.kinematic import KinematicWorld
+from tfservo.laws import se2, sensor
+from tfservo.parts import calibration, estimators
+from tfservo.parts.camera import ProjectionCamera
+from tfservo.parts.motion import STILL
+from tfservo.parts.worlds.kinematic import KinematicWorld
 
 GEOM = sensor.Geometry()
 INTR = sensor.Intrinsics(640, 480, 90.0)
@@ -89,7 +90,7 @@ def test_estimator_model_apart_from_the_world():
     robustness studied in section IV-B)."""
     from conftest import SCENARIOS, run
 
-    from tfservo import scenario
+    from tfservo.runner import scenario
 
     base = ["estimator.kind=model_based", "duration=40", "recording.figure=false"]
     exact = run(scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=base)).metrics

@@ -15,12 +15,12 @@ import pytest
 from conftest import ROOT, SCENARIOS, run
 
 import tfservo
-from tfservo import kernels, sensor
-from tfservo.camera import Measurement, ProjectionCamera
-from tfservo.faults import Faults, FaultyCamera, FaultyWorld, Occluder, fault_rng
-from tfservo.motion import SegmentsMotion
-from tfservo.scenario import ScenarioError
-from tfservo.worlds.kinematic import KinematicWorld
+from tfservo.laws import kernels, sensor
+from tfservo.parts.camera import Measurement, ProjectionCamera
+from tfservo.parts.faults import Faults, FaultyCamera, FaultyWorld, Occluder, fault_rng
+from tfservo.parts.motion import SegmentsMotion
+from tfservo.parts.worlds.kinematic import KinematicWorld
+from tfservo.runner.scenario import ScenarioError
 
 FIG4 = SCENARIOS / "fig4_pan_fixed_target.yaml"
 INTR = sensor.Intrinsics(640, 480, 90.0)  # fx = 320 px
@@ -42,7 +42,7 @@ def detected(X: float, Y: float, radius: float = R, intr: sensor.Intrinsics = IN
 def test_limits_are_the_detector_and_the_model():
     """One source for the limits: the detector's defaults are sensor's, the default radius is the model's."""
     pytest.importorskip("cv2")
-    from tfservo.vision import DetectorParams
+    from tfservo.parts.vision import DetectorParams
 
     p = DetectorParams()
     assert (p.min_area_px, p.border_px) == (sensor.MIN_MARKER_AREA_PX, sensor.IMAGE_BORDER_PX)
@@ -124,7 +124,7 @@ def test_fast_target_is_lost():
 
 def test_batch_loses_the_target_like_a_single_run():
     """The batched path uses the same detectability kernel: same failure, same time."""
-    from tfservo.batch import run_batch
+    from tfservo.runner.batch import run_batch
 
     scn = fig4("target.motion=[{until: 60, c_r: [3.0, 0.0, 0.0]}]", "duration=10")
     single = run(scn)
@@ -425,7 +425,7 @@ def test_schema():
     with pytest.raises(ScenarioError, match="faults.on_lost"):
         fig4("faults.on_lost=panic")
     scn = fig4("faults={noise_px: 0.3, on_lost: hold}")
-    again = tfservo.scenario.from_dict(__import__("yaml").safe_load(scn.to_yaml()), source="resolved")
+    again = tfservo.runner.scenario.from_dict(__import__("yaml").safe_load(scn.to_yaml()), source="resolved")
     assert again.faults == scn.faults and again.faults.active
     assert not fig4().faults.active
 
@@ -443,7 +443,7 @@ def test_readme_faults_block_runs():
     faults = yaml.safe_load(block.group(1))["faults"]
     scn = fig4("duration=20")
     data = scn.model_dump(mode="json") | {"faults": faults}
-    res = run(tfservo.scenario.from_dict(data, source="README"))
+    res = run(tfservo.runner.scenario.from_dict(data, source="README"))
     assert res.scenario.faults.on_lost == "stop" and len(res.scenario.faults.occluders) == 1
     assert res.error is None and res.metrics["detections_lost"] > 0
 

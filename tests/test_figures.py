@@ -10,8 +10,9 @@ import pytest
 from conftest import SCENARIOS
 
 import tfservo
-from tfservo import figures, se2, style
-from tfservo.figures import BoundLine, plot_run, render_run
+from tfservo.apps import figures, style
+from tfservo.apps.figures import BoundLine, plot_run, render_run
+from tfservo.laws import se2
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -117,7 +118,9 @@ def test_fixed_target_legend_has_no_reference_line_and_both_paths_have_start_mar
     starts = [ln for ln in ax_p.lines if ln.get_marker() == "o" and ln.get_mfc() == "white"]
     assert {ln.get_color() for ln in starts} >= {style.NORM_G.hex, style.NORM_ZHAT.hex}  # actual and estimated
     est_start = next(ln for ln in starts if ln.get_color() == style.NORM_ZHAT.hex)
-    g_est = tfservo.se2.compose(np.zeros(3), np.array([traj["ghat_x"][0], traj["ghat_y"][0], traj["ghat_theta"][0]]))
+    g_est = tfservo.laws.se2.compose(
+        np.zeros(3), np.array([traj["ghat_x"][0], traj["ghat_y"][0], traj["ghat_theta"][0]])
+    )
     assert np.allclose(np.ravel(est_start.get_data()), g_est[:2])
     ticks = [a.get_text() for a in ax_p.texts]
     assert ticks[:4] == ["2 s", "4 s", "6 s", "8 s"]

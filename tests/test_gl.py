@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from tfservo import gl, sensor
+from tfservo.laws import sensor
+from tfservo.parts.worlds import gl
 
 NO_EGL = {"__EGL_VENDOR_LIBRARY_FILENAMES": "/nonexistent/tfservo-no-egl-vendor.json"}
 
@@ -28,10 +29,10 @@ POSES = [(0, 0, 0, 0), (-1.0, 0.6, 0.3, 0.0), (-0.5, -0.4, -0.2, 0.15), (0.8, 0.
 RENDER = """
 import json, os, sys
 import numpy as np
-from tfservo import sensor
-from tfservo.motion import SegmentsMotion
-from tfservo.vision import detect_markers
-from tfservo.worlds.mujoco_world import MujocoWorld
+from tfservo.laws import sensor
+from tfservo.parts.motion import SegmentsMotion
+from tfservo.parts.vision import detect_markers
+from tfservo.parts.worlds.mujoco_world import MujocoWorld
 geom, intr = sensor.Geometry(), sensor.Intrinsics(640, 480, 90.0)
 w = MujocoWorld(geom, intr, SegmentsMotion(()), {"settle_s": 0.1})
 frames = []
@@ -117,14 +118,14 @@ def _setup_gl(extra: dict[str, str]) -> subprocess.CompletedProcess[str]:
 
 def test_setup_falls_back_to_osmesa_when_egl_fails():
     """scripts/setup-gl (run by scripts/setup) with EGL failing: it reports the OSMesa fallback, exit 0; and the
-    run-time selection of tfservo.gl makes the same choice with the real probes."""
+    run-time selection of tfservo.parts.worlds.gl makes the same choice with the real probes."""
     _require("osmesa")
     env = _env(None, NO_EGL)
     proc = _setup_gl(NO_EGL)
     assert proc.returncode == 0, proc.stderr
     assert "off-screen rendering OK (OSMesa fallback; EGL unavailable)" in proc.stdout, proc.stdout
     chosen = subprocess.run(
-        [sys.executable, "-c", "from tfservo.gl import select_backend; print(select_backend())"],
+        [sys.executable, "-c", "from tfservo.parts.worlds.gl import select_backend; print(select_backend())"],
         env=env, capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
     assert chosen.stdout.strip().splitlines()[-1] == "osmesa", chosen.stderr

@@ -1,4 +1,4 @@
-"""Golden runs (tfservo.golden): stored, compared with per-backend tolerances, updated by one command."""
+"""Golden runs (tfservo.runner.golden): stored, compared with per-backend tolerances, updated by one command."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import yaml
 from conftest import SCENARIOS
 
 import tfservo
-from tfservo import bounds, golden
-from tfservo.suite import run_suite
+from tfservo.apps.suite import run_suite
+from tfservo.runner import bounds, golden
 
 
 @pytest.fixture

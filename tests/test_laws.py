@@ -15,12 +15,13 @@ import pytest
 from conftest import assert_close
 from scipy.linalg import expm, logm
 
-from tfservo import control, estimators, kernels, se2, sensor
-from tfservo.calibration import Calibration
-from tfservo.camera import LowPass
-from tfservo.transverse import TransverseFunction
-from tfservo.worlds.base import CommandLimits
-from tfservo.worlds.kinematic import KinematicWorld
+from tfservo.laws import kernels, se2, sensor
+from tfservo.laws.transverse import TransverseFunction
+from tfservo.parts import control, estimators
+from tfservo.parts.calibration import Calibration
+from tfservo.parts.camera import LowPass
+from tfservo.parts.worlds.base import CommandLimits
+from tfservo.parts.worlds.kinematic import KinematicWorld
 
 S, V = kernels.SCALAR, kernels.VECTOR
 RNG = np.random.default_rng(20261214)
@@ -461,7 +462,7 @@ def test_make_tf_takes_the_worlds_actuator_limits():
 
 
 def scenario_with(**sections):
-    from tfservo import scenario
+    from tfservo.runner import scenario
 
     return scenario.from_dict({"name": "laws", **sections})
 
@@ -471,7 +472,7 @@ def _built(*sets):
     from conftest import SCENARIOS
 
     import tfservo
-    from tfservo import scenario
+    from tfservo.runner import scenario
 
     scn = scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=["recording.figure=false", *sets])
     return tfservo.build(scn, log=lambda s: None)
@@ -480,7 +481,7 @@ def _built(*sets):
 def test_model_free_jacobian_scale_multiplies_the_calibrated_jacobian():
     """estimator.jacobian_scale = 2: the same calibration (same seed) with J_s_g doubled, and eq. (18) recomputed
     for it against the model's Jacobian: ||I - (2 J)^-1 J_model||."""
-    from tfservo.calibration import model_jacobian
+    from tfservo.parts.calibration import model_jacobian
 
     one, two = _built(), _built("estimator.jacobian_scale=2.0")
     J1, J2 = one.estimator.calibration.J_s_g, two.estimator.calibration.J_s_g
@@ -492,8 +493,8 @@ def test_model_free_jacobian_scale_multiplies_the_calibrated_jacobian():
 
 def test_model_free_design_follows_the_camera_noise():
     """A projection camera with noise_px > 0: the calibration is sized for that noise alone (no detection error:
-    it is not a rendered camera), as tfservo.calibration.design gives."""
-    from tfservo.calibration import design
+    it is not a rendered camera), as tfservo.parts.calibration.design gives."""
+    from tfservo.parts.calibration import design
 
     sim = _built("camera.noise_px=0.5")
     d = design(0.5, 0.0)
@@ -614,9 +615,9 @@ def test_model_free_design_for_a_rendered_camera(backend_file, sets, detection):
 
     from conftest import SCENARIOS
 
-    from tfservo import scenario
-    from tfservo.build import geometry, intrinsics
-    from tfservo.calibration import DETECTION_PX, design
+    from tfservo.parts.calibration import DETECTION_PX, design
+    from tfservo.runner import scenario
+    from tfservo.runner.build import geometry, intrinsics
 
     scn = scenario.load(SCENARIOS / backend_file, overrides=sets)
     kin = _built(*[s for s in sets if "sensor" not in s])
@@ -641,7 +642,7 @@ def test_model_free_design_for_a_rendered_camera(backend_file, sets, detection):
 def test_transversality_limits():
     """eq. (10) is refused for epsilon <= 0 or eta <= 0 (naming the condition), and when C_bar(alpha) comes closer
     to singular than sigma_min = 1e-6 (here sigma_min ~ eps^2 eta / 2: 1.5e-6 is accepted, 0.8e-6 refused)."""
-    from tfservo.transverse import NotTransverseError
+    from tfservo.laws.transverse import NotTransverseError
 
     assert (TransverseFunction().epsilon, TransverseFunction().eta) == (0.3, 1.0)
     for eps, eta in ((0.0, 1.0), (0.3, 0.0), (-0.1, 1.0)):

@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 from conftest import ROOT, assert_close
 
-from tfservo import calibration, se2, sensor
-from tfservo.calibration import POS_TOL, RATE_DRIVE, RATE_TURN, SETTLE_S, T_MIN
-from tfservo.camera import ProjectionCamera
-from tfservo.motion import STILL
-from tfservo.worlds.kinematic import KinematicWorld
+from tfservo.laws import se2, sensor
+from tfservo.parts import calibration
+from tfservo.parts.calibration import POS_TOL, RATE_DRIVE, RATE_TURN, SETTLE_S, T_MIN
+from tfservo.parts.camera import ProjectionCamera
+from tfservo.parts.motion import STILL
+from tfservo.parts.worlds.kinematic import KinematicWorld
 
 GEOM = sensor.Geometry()
 INTR = sensor.Intrinsics(640, 480, 90.0)
@@ -273,15 +274,15 @@ def test_calibration_defaults_are_calibrates():
 
 
 def test_rendered_detection_error_is_the_designs():
-    """DETECTION_PX, the per-pose detection error the design assumes for a rendered camera, is what tfservo.vision
+    """DETECTION_PX, the per-pose detection error the design assumes for a rendered camera, is what tfservo.parts.vision
     measures on the MuJoCo scene against the exact projection (u of L, M, R) over displaced calibration poses
     (|g| <= 0.12, |xi| <= 0.12 about the reference, the paper geometry): the constant is that rms rounded up, by
     at most half again (below it the design trusts the rendered signal more than it deserves; far above, it wastes
     displacement range and samples)."""
-    from tfservo.camera import exact_pixels
-    from tfservo.motion import SegmentsMotion
-    from tfservo.vision import detect_markers
-    from tfservo.worlds.mujoco_world import MujocoWorld
+    from tfservo.parts.camera import exact_pixels
+    from tfservo.parts.motion import SegmentsMotion
+    from tfservo.parts.vision import detect_markers
+    from tfservo.parts.worlds.mujoco_world import MujocoWorld
 
     rng = np.random.default_rng(11)
     world = MujocoWorld(GEOM, INTR, SegmentsMotion(()), {"settle_s": 0.1})

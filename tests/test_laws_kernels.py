@@ -1,4 +1,4 @@
-"""tfservo.kernels.marker_detected (the kinematic camera's "would the detector see this marker") against the image
+"""tfservo.laws.kernels.marker_detected (the kinematic camera's "would the detector see this marker") against the image
 of a sphere computed from first principles: a pixel sees the sphere when its ray is within asin(R / D) of the
 direction to the centre, rasterised on a 0.01 px grid. Its area, left and right edges and vertical half-height
 decide detection against the area limit and the border on each side."""
@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from tfservo import kernels
+from tfservo.laws import kernels
 
 FX, R = 320.0, 0.03  # the paper geometry's focal length [px] (640 px, 90 deg) and the model's marker radius [m]
 
@@ -107,7 +107,7 @@ def test_a_member_with_a_non_finite_signal_keeps_its_start(bad):
     """VECTOR, 20 members (arrays, not the scalar tail): a member whose signal has a NaN in component ``bad`` has a
     non-finite residual there and stops at once, not converged, keeping its warm start (the docstring: a member
     that stops keeps its g); the others converge to their poses."""
-    from tfservo import sensor
+    from tfservo.laws import sensor
 
     geom = sensor.Geometry()
     model = kernels.SensorModel.of(geom)

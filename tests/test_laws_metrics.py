@@ -1,4 +1,4 @@
-"""The metrics (tfservo.metrics) on synthetic trajectories whose answers are known in closed form."""
+"""The metrics (tfservo.runner.metrics) on synthetic trajectories whose answers are known in closed form."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from tfservo import metrics, scenario
-from tfservo.motion import STILL, SegmentsMotion
-from tfservo.trajectory import COLUMNS
+from tfservo.parts.motion import STILL, SegmentsMotion
+from tfservo.runner import metrics, scenario
+from tfservo.runner.trajectory import COLUMNS
 
 DT, N = 0.1, 301  # t = 0, 0.1, ..., 30 s
 

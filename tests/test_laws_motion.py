@@ -1,6 +1,6 @@
 """Target motions against closed forms and the documented rules (tests/test_motion.py has the ODE oracles).
 
-The oracles are written out here, independent of tfservo.kernels and tfservo.se2: exp(T c) of a constant body
+The oracles are written out here, independent of tfservo.laws.kernels and tfservo.laws.se2: exp(T c) of a constant body
 velocity c = (vx, vy, w) as its arc of circle (checked against scipy.linalg.expm of the twist matrix), the
 composition (p_a + R(theta_a) p_b, theta_a + theta_b), the midpoint rule's n equal sub-steps, and the ends of a
 script as the docstrings state them (c_r = 0 before t = 0 or the first CSV row, and from the script's end on).
@@ -17,8 +17,9 @@ import pytest
 import scipy.linalg
 from conftest import assert_close
 
-from tfservo import motion, scenario
-from tfservo.build import BuildContext, geometry, intrinsics
+from tfservo.parts import motion
+from tfservo.runner import scenario
+from tfservo.runner.build import BuildContext, geometry, intrinsics
 
 G0 = np.array([0.3, -0.2, 0.4])
 C1 = (0.2, -0.1, 0.7)  # a body velocity (m/s, m/s, rad/s)

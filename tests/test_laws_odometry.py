@@ -10,9 +10,9 @@ import numpy as np
 from conftest import assert_close
 from scipy.linalg import expm
 
-from tfservo.motion import STILL
-from tfservo.sensor import Geometry, Intrinsics
-from tfservo.worlds.mujoco_world import MujocoWorld
+from tfservo.laws.sensor import Geometry, Intrinsics
+from tfservo.parts.motion import STILL
+from tfservo.parts.worlds.mujoco_world import MujocoWorld
 
 
 def H(g):

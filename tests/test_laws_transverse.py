@@ -1,4 +1,4 @@
-"""The transverse function's numerics (tfservo.transverse): the maximum over the circle that eps_f and sigma_min
+"""The transverse function's numerics (tfservo.laws.transverse): the maximum over the circle that eps_f and sigma_min
 come from, on functions whose maximum is known in closed form, wherever it lies on the grid (between two grid
 points, next to +-pi, across the seam), and the parameters' checks."""
 
@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from tfservo.transverse import _GRID, NotTransverseError, TransverseFunction
+from tfservo.laws.transverse import _GRID, NotTransverseError, TransverseFunction
 
 STEP = float(_GRID[1] - _GRID[0])  # the grid's spacing [rad]
 

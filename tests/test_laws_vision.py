@@ -1,4 +1,4 @@
-"""The detector (tfservo.vision) on synthetic images with known sub-pixel centres: the region-of-interest tracker
+"""The detector (tfservo.parts.vision) on synthetic images with known sub-pixel centres: the region-of-interest tracker
 against the known centres over a moving sequence (and a marker predicted past the image's edge), the regions it reads
 against its stated window computed by hand (a FrameSource that logs its reads: clipping at the image's edges, the 3 px
 minimum, the motion across a lost frame and a reset), the inside rule's near edge and what a ROI cannot see, the
@@ -14,7 +14,7 @@ import pytest
 from conftest import assert_close
 from test_vision import SYNTH_MAX_PX, _disk_image
 
-from tfservo.vision import DetectorParams, MarkerTracker, detect_markers, dominance
+from tfservo.parts.vision import DetectorParams, MarkerTracker, detect_markers, dominance
 
 
 def test_tracker_follows_moving_markers_in_their_rois():
@@ -476,7 +476,7 @@ def _squares_image(h, w, squares):
 
 
 class _ReadLog:
-    """A FrameSource (``tfservo.vision.FrameSource``) over an RGB image in memory that records each ``region``
+    """A FrameSource (``tfservo.parts.vision.FrameSource``) over an RGB image in memory that records each ``region``
     call's (x0, y0, x1, y1)."""
 
     def __init__(self, rgb):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS
 
-from tfservo import bounds, metrics, scenario
-from tfservo.motion import STILL, SegmentsMotion
-from tfservo.trajectory import COLUMNS
+from tfservo.parts.motion import STILL, SegmentsMotion
+from tfservo.runner import bounds, metrics, scenario
+from tfservo.runner.trajectory import COLUMNS
 
 
 def _traj(n=301, dt=0.1, om=None, g=None):

@@ -9,7 +9,9 @@ import pytest
 from conftest import SCENARIOS, assert_close
 from scipy.integrate import solve_ivp
 
-from tfservo import expr, motion, scenario, se2
+from tfservo.laws import expr, se2
+from tfservo.parts import motion
+from tfservo.runner import scenario
 
 G0 = np.array([0.3, -0.2, 0.4])
 

@@ -14,11 +14,11 @@ import pytest
 from conftest import SCENARIOS
 
 import tfservo
-from tfservo import gl, scenario, se2, sensor
-from tfservo.build import BuildError
-from tfservo.motion import STILL, FunctionMotion, SegmentsMotion
-from tfservo.vision import DetectorParams, MarkerTracker, detect_markers
-from tfservo.worlds.mujoco_world import (
+from tfservo.laws import se2, sensor
+from tfservo.parts.motion import STILL, FunctionMotion, SegmentsMotion
+from tfservo.parts.vision import DetectorParams, MarkerTracker, detect_markers
+from tfservo.parts.worlds import gl
+from tfservo.parts.worlds.mujoco_world import (
     CAMERA,
     MIN_MARKER_RADIUS_PX,
     SCENES,
@@ -27,6 +27,8 @@ from tfservo.worlds.mujoco_world import (
     load_mujoco,
     marker_pixel_radius,
 )
+from tfservo.runner import scenario
+from tfservo.runner.build import BuildError
 
 GEOM = sensor.Geometry()
 INTR = sensor.Intrinsics(640, 480, 90.0)
@@ -328,7 +330,7 @@ def test_a_marker_too_small_is_refused_before_the_run(tmp_path):
     )  # fmt: skip
     assert p.returncode == 2 and "320x240" in p.stderr and "Traceback" not in p.stderr, p.stderr
     # the projection sensor renders nothing, so no refusal; but it sees what the detector would (the smallest
-    # marker image, tfservo.kernels.marker_detected): 2 mm markers are lost, and its calibration finds no target
+    # marker image, tfservo.laws.kernels.marker_detected): 2 mm markers are lost, and its calibration finds no target
     with pytest.raises(BuildError, match="not fully visible"):
         tfservo.build(_fig4_ci("camera.sensor=projection", "target.marker_radius=0.002"), log=lambda s: None)
 

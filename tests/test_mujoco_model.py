@@ -16,12 +16,13 @@ import pytest
 import yaml
 from conftest import ROOT, assert_close
 
-from tfservo import gl, scenario, se2
-from tfservo.motion import STILL, SegmentsMotion
-from tfservo.sensor import Geometry, Intrinsics
-from tfservo.worlds.base import CommandLimits
-from tfservo.worlds.kinematic import KinematicWorld
-from tfservo.worlds.mujoco_world import (
+from tfservo.laws import se2
+from tfservo.laws.sensor import Geometry, Intrinsics
+from tfservo.parts.motion import STILL, SegmentsMotion
+from tfservo.parts.worlds import gl
+from tfservo.parts.worlds.base import CommandLimits
+from tfservo.parts.worlds.kinematic import KinematicWorld
+from tfservo.parts.worlds.mujoco_world import (
     CAMERA,
     PAN_BODY,
     MujocoWorld,
@@ -33,7 +34,8 @@ from tfservo.worlds.mujoco_world import (
     robot_params,
     warnings_of,
 )
-from tfservo.worlds.physics import MJCF_TIMESTEP_S
+from tfservo.parts.worlds.physics import MJCF_TIMESTEP_S
+from tfservo.runner import scenario
 
 GEOM = Geometry()
 INTR = Intrinsics(640, 480, 90.0)
@@ -339,7 +341,7 @@ def test_an_inconsistent_mjcf_is_an_error(mj, tmp_path, monkeypatch):
                 '<numeric name="wheel_radius" data="0.1"/>', '<numeric name="wheel_radius" data="0.12"/>'
             )
         (tmp_path / name).write_text(text)
-    monkeypatch.setattr("tfservo.worlds.mujoco_world.model_dir", lambda: tmp_path)
+    monkeypatch.setattr("tfservo.parts.worlds.mujoco_world.model_dir", lambda: tmp_path)
     with pytest.raises(ValueError, match="wheel_left_collision radius"):
         build_spec(GEOM, INTR)
 
@@ -472,13 +474,13 @@ def test_importing_the_world_module_has_no_side_effects():
     code = textwrap.dedent(
         """
         import os, subprocess, sys
-        import tfservo.gl as gl
+        import tfservo.parts.worlds.gl as gl
 
         def refuse(*args, **kwargs):
             raise AssertionError("GL probing at import")
 
         subprocess.run = gl.select_backend = gl.probe_backend = refuse
-        import tfservo.worlds.mujoco_world
+        import tfservo.parts.worlds.mujoco_world
         assert "mujoco" not in sys.modules, "mujoco imported"
         assert "MUJOCO_GL" not in os.environ and "PYOPENGL_PLATFORM" not in os.environ, "environment changed"
         print("clean")

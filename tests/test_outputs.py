@@ -23,11 +23,12 @@ from conftest import ROOT, SCENARIOS
 from test_signals import one_error_line, strict_load, verify_rrd
 
 import tfservo
-from tfservo import cli, metrics, outputs
-from tfservo.motion import SegmentsMotion
-from tfservo.outputs import OutputError, RunDir
-from tfservo.report import build_report
-from tfservo.trajectory import COLUMNS, Trajectory
+from tfservo.apps import cli
+from tfservo.apps.report import build_report
+from tfservo.parts.motion import SegmentsMotion
+from tfservo.runner import metrics, outputs
+from tfservo.runner.outputs import OutputError, RunDir
+from tfservo.runner.trajectory import COLUMNS, Trajectory
 
 FIG4 = SCENARIOS / "fig4_pan_fixed_target.yaml"
 
@@ -62,7 +63,7 @@ def test_a_second_run_into_a_held_directory_is_refused_with_exit_2(tmp_path, cap
 def _held_by_another_process(out: Path) -> Iterator[subprocess.Popen]:
     """A second process holding ``out`` as its RunDir while the block runs (killed after)."""
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from tfservo.outputs import RunDir\n"
+        [sys.executable, "-c", "import sys, time; from tfservo.runner.outputs import RunDir\n"
          f"d = RunDir({str(out)!r}).open(); print('held', flush=True); time.sleep(60)"],
         stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)),
     )  # fmt: skip
@@ -125,7 +126,7 @@ def test_a_viewer_that_goes_away_leaves_a_whole_recording(tmp_path, capsys, monk
     import socket
     import threading
 
-    from tfservo.record import recorder
+    from tfservo.apps.record import recorder
 
     monkeypatch.setattr(recorder, "LIVE_FLUSH_S", 2.0)  # the limit's value is not what is tested: its use is
     server = socket.socket()
@@ -250,9 +251,9 @@ def _enospc(*a, **k):
 
 
 def test_a_figure_that_cannot_be_written_keeps_the_other_outputs(tmp_path, monkeypatch, capsys):
-    import tfservo.figures
+    import tfservo.apps.figures
 
-    monkeypatch.setattr(tfservo.figures, "plot_run", _enospc)
+    monkeypatch.setattr(tfservo.apps.figures, "plot_run", _enospc)
     out = tmp_path / "out"
     rc = cli.main(["run", str(FIG4), "--out", str(out), "--set", "duration=8"])
     err = capsys.readouterr().err
@@ -266,7 +267,7 @@ def test_a_figure_that_cannot_be_written_keeps_the_other_outputs(tmp_path, monke
 
 
 def test_a_recording_that_cannot_be_finished_keeps_the_other_outputs(tmp_path, monkeypatch):
-    from tfservo.record import Recorder
+    from tfservo.apps.record import Recorder
 
     monkeypatch.setattr(Recorder, "close", lambda self, metrics: _enospc())
     res = _run(tmp_path / "out", record=True)
@@ -280,9 +281,9 @@ def test_a_recording_that_cannot_be_finished_keeps_the_other_outputs(tmp_path, m
 def test_a_full_disk_during_the_loop_leaves_no_partial_trajectory(tmp_path, monkeypatch):
     """The CSV stream fails at its second block: the run goes on, no trajectory.csv that looks complete is left,
     the metrics (accumulated separately) and the figure are written and name the failure."""
-    import tfservo.observers
+    import tfservo.runner.observers
 
-    real, calls = tfservo.observers.format_rows, []
+    real, calls = tfservo.runner.observers.format_rows, []
 
     def format_rows(rows):
         calls.append(len(rows))
@@ -290,7 +291,7 @@ def test_a_full_disk_during_the_loop_leaves_no_partial_trajectory(tmp_path, monk
             _enospc()
         return real(rows)
 
-    monkeypatch.setattr(tfservo.observers, "format_rows", format_rows)
+    monkeypatch.setattr(tfservo.runner.observers, "format_rows", format_rows)
     res = _run(tmp_path / "out", "duration=30")
     out = tmp_path / "out"
     assert res.output_errors == [
@@ -330,8 +331,8 @@ def test_running_metrics_fed_in_blocks_equal_the_whole_array(blocks):
     # the reference: the same formulas on the whole arrays, written out here (not through RunningMetrics)
     g = np.stack([tr["g_x"], tr["g_y"], tr["g_theta"]], -1)
     gh = np.stack([tr["ghat_x"], tr["ghat_y"], tr["ghat_theta"]], -1)
-    norm_g = tfservo.se2.norm(g)
-    est = tfservo.se2.norm(tfservo.se2.compose(g, tfservo.se2.inverse(gh)))
+    norm_g = tfservo.laws.se2.norm(g)
+    est = tfservo.laws.se2.norm(tfservo.laws.se2.compose(g, tfservo.laws.se2.inverse(gh)))
     t = tr["t"]
     after = t >= 30 - 1e-9
     ratio = np.where(norm_g >= 0.03, est / norm_g, np.nan)
@@ -343,7 +344,7 @@ def test_running_metrics_fed_in_blocks_equal_the_whole_array(blocks):
     assert got["gamma1_observed"] == pytest.approx(np.nanmax(ratio[after]), abs=1e-15)
     assert got["gamma1_whole_run"] == pytest.approx(np.nanmax(ratio), abs=1e-15)
     assert got["final_norm_g"] == norm_g[-1] and got["final_norm_zhat"] == tr["norm_zhat"][-1]
-    exc = tfservo.se2.norm(tfservo.se2.between(om[-1], om[win])).max()
+    exc = tfservo.laws.se2.norm(tfservo.laws.se2.between(om[-1], om[win])).max()
     assert got["rest_excursion"] == pytest.approx(exc, abs=1e-15) and got["at_rest"] == (exc <= metrics.REST_RADIUS)
     assert got["rest_excursion"] > 0.01  # the window's drift (0.004 m/s for 5 s) is seen, not the earlier motion
     for s, (t0, t1) in zip(got["segments"], [(0, 25), (25, 60), (60, 100)], strict=True):
@@ -366,7 +367,7 @@ def _rss_at_finish_mb(out: Path, duration: int) -> float:
     """Resident memory [MB] of a `tfservo run` child at the end of its loop (everything the run holds is still
     held then): the peak RSS is the imports', so it cannot show the run's own growth."""
     code = (
-        "import os, sys\nimport tfservo.simulation as S\nfrom tfservo.cli import main\n"
+        "import os, sys\nimport tfservo.runner.simulation as S\nfrom tfservo.apps.cli import main\n"
         "orig, seen = S.Simulation.finish, []\n"
         "def finish(self, *a, **k):\n"
         "    seen.append(int(open('/proc/self/statm').read().split()[1]) * os.sysconf('SC_PAGE_SIZE'))\n"
@@ -403,7 +404,7 @@ def test_a_long_run_does_not_hold_its_rows(tmp_path):
 
 # ------------------------------------------------------------------------------------------- suite, report
 def test_suite_reports_bad_files_as_rows_and_runs_the_rest(tmp_path, capsys):
-    from tfservo.suite import run_suite
+    from tfservo.apps.suite import run_suite
 
     sc = tmp_path / "sc"
     sc.mkdir()

@@ -42,7 +42,7 @@ def test_extending_example_registers_and_runs(tmp_path, monkeypatch):
         yaml_block = yaml.safe_load(_block("Extending", "yaml"))
         scn = tfservo.load_scenario(ROOT / "scenarios/fig4_pan_fixed_target.yaml", ["duration=20"])
         data = scn.model_dump(mode="json") | {"estimator": yaml_block["estimator"]}
-        scn = tfservo.scenario.from_dict(data)
+        scn = tfservo.runner.scenario.from_dict(data)
         sim = tfservo.build(scn, log=lambda s: None)
         assert type(sim.estimator).__name__ == "Lagged" and len(sim.estimator.queue) == 5
         res = sim.run()
@@ -55,6 +55,6 @@ def test_extension_table_names_real_protocols():
     table = (ROOT / "README.md").read_text().split("## Extending", 1)[1]
     for name in ("Estimator", "Controller", "World", "Motion", "RenderingWorld", "FunctionMotion"):
         assert f"`{name}`" in table
-        assert hasattr(tfservo, name) or hasattr(tfservo.camera, name), name
+        assert hasattr(tfservo, name) or hasattr(tfservo.parts.camera, name), name
     with pytest.raises(KeyError):
         tfservo.REGISTRY.get("estimator", "lagged")  # the example cleaned up after itself

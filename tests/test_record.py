@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from tfservo import se2, style
-from tfservo.record import ROW_KEYS, Recorder
-from tfservo.record.documents import metrics_markdown
-from tfservo.sensor import Geometry, Intrinsics, phi_s
+from tfservo.apps import style
+from tfservo.apps.record import ROW_KEYS, Recorder
+from tfservo.apps.record.documents import metrics_markdown
+from tfservo.laws import se2
+from tfservo.laws.sensor import Geometry, Intrinsics, phi_s
 
 ATOL = 1e-5  # transforms and positions are stored as float32
 TIME_ATOL = 2e-9  # sim_time is stored in integer nanoseconds
@@ -257,7 +258,7 @@ def dashes(ents, entity) -> tuple[np.ndarray, np.ndarray]:
 )
 def test_bounds_are_dashed_lines_named_as_in_the_figure(recording, entity, value, t0, st):
     """A bound is its constant value from t0 to the end of the run, broken by NaNs into dashes (Rerun breaks a
-    line at a NaN; SeriesLines has no dash style), with figure.png's name and colour (tfservo.style)."""
+    line at a NaN; SeriesLines has no dash style), with figure.png's name and colour (tfservo.apps.style)."""
     _, _, ents = recording
     t, v = dashes(ents, entity)
     on = np.isfinite(v)
@@ -534,7 +535,7 @@ def test_true_projection_crosses_and_readout(recording):
 
 
 def test_overlay_colours_and_draw_order(recording):
-    """The overlay's colours are tfservo.style's (the legend names them), and the predicted dots are drawn
+    """The overlay's colours are tfservo.apps.style's (the legend names them), and the predicted dots are drawn
     above the detected rings, above the true-projection crosses."""
     _, _, ents = recording
     root = "/world/robot/camera/image"
@@ -756,16 +757,16 @@ def test_abort_says_so_in_the_metrics_document(tmp_path):
 
 
 def test_record_package_ships_in_wheels():
-    """setuptools' package list is explicit: the tfservo.record package must be in it."""
+    """setuptools' package list is explicit: the tfservo.apps.record package must be in it."""
     import tomllib
 
     pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
-    assert "tfservo.record" in pyproject["tool"]["setuptools"]["packages"]
+    assert "tfservo.apps.record" in pyproject["tool"]["setuptools"]["packages"]
 
 
 def test_row_keys_are_the_trajectory_columns():
-    """The recorder reads rows by the one column list of tfservo.trajectory."""
-    from tfservo.trajectory import COLUMNS
+    """The recorder reads rows by the one column list of tfservo.runner.trajectory."""
+    from tfservo.runner.trajectory import COLUMNS
 
     assert ROW_KEYS is COLUMNS
 
@@ -795,7 +796,7 @@ def test_a_kinematic_run_records_what_happened(tmp_path):
     from conftest import SCENARIOS
 
     import tfservo
-    from tfservo.observers import RerunRecorder
+    from tfservo.runner.observers import RerunRecorder
 
     scn = tfservo.load_scenario(
         SCENARIOS / "fig5_pan_moving_target.yaml",
@@ -846,7 +847,7 @@ def test_target_loss_events_are_capped():
     from conftest import SCENARIOS
 
     import tfservo
-    from tfservo.simulation import MAX_LOSS_EVENTS
+    from tfservo.runner.simulation import MAX_LOSS_EVENTS
 
     scn = tfservo.load_scenario(SCENARIOS / "fig5_pan_moving_target.yaml", ["duration=4", "recording.figure=false"])
     sim = tfservo.build(scn, log=lambda s: None)

@@ -10,9 +10,10 @@ from conftest import SCENARIOS
 from test_figures import synthetic_traj
 
 import tfservo
-from tfservo import cli, runinfo
-from tfservo.figures import plot_run
-from tfservo.report import FIGURE_WIDTH_PX, build_report, run_row
+from tfservo.apps import cli
+from tfservo.apps.figures import plot_run
+from tfservo.apps.report import FIGURE_WIDTH_PX, build_report, run_row
+from tfservo.runner import runinfo
 
 PASS_CHECK = {"name": "final_norm_zhat", "value": 0.01, "bound": 0.02, "status": "pass", "passed": True}
 FAIL_CHECK = {"name": "final_norm_g", "value": 0.3, "bound": 0.2, "status": "fail", "passed": False}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from conftest import SCENARIOS
 
-from tfservo import scenario
+from tfservo.runner import scenario
 
 FIG4 = SCENARIOS / "fig4_pan_fixed_target.yaml"
 

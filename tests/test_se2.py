@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from tfservo import se2
+from tfservo.laws import se2
 
 finite = st.floats(-5, 5, allow_nan=False)
 elements = arrays(float, 3, elements=finite)

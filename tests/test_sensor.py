@@ -7,7 +7,7 @@ from conftest import assert_close
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from tfservo import sensor
+from tfservo.laws import sensor
 
 GEOM = sensor.Geometry()
 INTR = sensor.Intrinsics(640, 480, 90.0)

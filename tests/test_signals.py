@@ -20,46 +20,46 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, SCENARIOS
 
-from tfservo.trajectory import COLUMNS, Trajectory
+from tfservo.runner.trajectory import COLUMNS, Trajectory
 
-# Runs before tfservo.cli.main in the child: STOP_AT names the stage to hold, MARK the file that says "there".
+# Runs before tfservo.apps.cli.main in the child: STOP_AT names the stage to hold, MARK the file that says "there".
 _CHILD = r"""
 import os, sys, time
 from pathlib import Path
 stage, mark = os.environ["STOP_AT"], Path(os.environ["MARK"])
-import tfservo.estimators, tfservo.figures, tfservo.simulation
+import tfservo.parts.estimators, tfservo.apps.figures, tfservo.runner.simulation
 if stage == "build":
-    orig_cal = tfservo.estimators.calibrate
+    orig_cal = tfservo.parts.estimators.calibrate
     def calibrate(*a, **k):
         mark.touch()
         time.sleep(30)  # the signal interrupts this (the build raises on a signal)
         return orig_cal(*a, **k)
-    tfservo.estimators.calibrate = calibrate
+    tfservo.parts.estimators.calibrate = calibrate
 elif stage == "loop":
-    orig_step = tfservo.simulation.Simulation.step
+    orig_step = tfservo.runner.simulation.Simulation.step
     def step(self):
         if self.i == 300:
             mark.touch()
         return orig_step(self)
-    tfservo.simulation.Simulation.step = step
+    tfservo.runner.simulation.Simulation.step = step
 elif stage == "writing":
-    orig_plot = tfservo.figures.plot_run
+    orig_plot = tfservo.apps.figures.plot_run
     def plot_run(*a, **k):
         mark.touch()
         t0 = time.monotonic()
         while time.monotonic() - t0 < 1.5:  # a signal here must not cut the figure or the files after it
             time.sleep(0.05)
         return orig_plot(*a, **k)
-    tfservo.figures.plot_run = plot_run
+    tfservo.apps.figures.plot_run = plot_run
 elif stage == "analyze":
-    import tfservo.theory
-    orig_prior = tfservo.theory.prior_of
+    import tfservo.runner.theory
+    orig_prior = tfservo.runner.theory.prior_of
     def prior_of(*a, **k):
         mark.touch()
         time.sleep(30)  # the signal interrupts this (analyze raises on a signal)
         return orig_prior(*a, **k)
-    tfservo.theory.prior_of = prior_of
-from tfservo.cli import main
+    tfservo.runner.theory.prior_of = prior_of
+from tfservo.apps.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 

@@ -1,4 +1,4 @@
-"""Sweeps (tfservo.sweep): the schema, the expansion, executors, resume, the batched path, the CLI."""
+"""Sweeps (tfservo.apps.sweep): the schema, the expansion, executors, resume, the batched path, the CLI."""
 
 from __future__ import annotations
 
@@ -14,8 +14,10 @@ import pytest
 import yaml
 from conftest import ROOT, SCENARIOS
 
-from tfservo import build, scenario, sweep
-from tfservo.sweep import SweepError
+from tfservo import build
+from tfservo.apps import sweep
+from tfservo.apps.sweep import SweepError
+from tfservo.runner import scenario
 
 SWEEPS = SCENARIOS / "sweeps"
 FIG4 = str(SCENARIOS / "fig4_pan_fixed_target.yaml")
@@ -203,7 +205,7 @@ def test_local_one_and_two_workers_give_the_same_table(tmp_path):
     assert one.complete and two.complete and one.table.num_rows == 9
     assert one.table.schema == two.table.schema
     assert _rows(one.table) == _rows(two.table)
-    assert set(one.table.column("batched").to_pylist()) == {True}  # model_based too (tfservo.kernels.model_based)
+    assert set(one.table.column("batched").to_pylist()) == {True}  # model_based too (tfservo.laws.kernels.model_based)
     back = pq.read_table(tmp_path / "two" / "results.parquet")
     assert _rows(back) == _rows(two.table)
     for name in ("summary.png", "report.html", "sweep.json"):
@@ -364,7 +366,7 @@ def test_ray_executor_gives_the_local_table(tmp_path):
 def test_condition_spans():
     """The x range where a metric's median (not its mean) is strictly below the threshold, merged, midpoints on
     the axis's scale."""
-    from tfservo.sweep_report import condition_spans
+    from tfservo.apps.sweep_report import condition_spans
 
     x = np.array([0.5, 0.5, 1.0, 1.0, 1.0, 2.0, 4.0])
     v = np.array([1.2, 1.0, 0.1, 0.1, 5.0, 0.5, 1.0])  # medians 1.1, 0.1, 0.5, 1.0 (= the threshold: not below)
@@ -379,7 +381,7 @@ def test_condition_spans():
 def test_summary_figure_draws_the_theory(tmp_path):
     """plot.bounds (the a-priori bound per group and epsilon), plot.holds (where eq. 18 holds) and plot.region_mark
     (the starts where condition (19) holds, ringed, and its fraction against ||g(0)||) draw the table's values."""
-    from tfservo.sweep_report import condition_spans, summary_figure
+    from tfservo.apps.sweep_report import condition_spans, summary_figure
 
     data = _spec(
         set={"duration": 4, "recording.figure": False},
@@ -441,7 +443,7 @@ def test_summary_figure_draws_the_theory(tmp_path):
 def test_cond19_radius_is_where_condition_19_holds(kind):
     """theory.cond19_radius: (19) holds from g(0) (theory.with_initial_error, as every run reports it) exactly when
     ||g(0)|| is below it, on both sides of it; for the model-free Fig. 4 it is far inside the converging starts."""
-    from tfservo import theory
+    from tfservo.runner import theory
 
     sw = sweep.load_sweep(SWEEPS / "convergence_region.yaml")
     r = sweep.cond19_radius(sw, {"estimator.kind": kind})

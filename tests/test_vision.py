@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from tfservo import gl, se2, sensor
-from tfservo.motion import STILL
-from tfservo.vision import DetectorParams, detect_markers
-from tfservo.worlds.mujoco_world import MujocoWorld
+from tfservo.laws import se2, sensor
+from tfservo.parts.motion import STILL
+from tfservo.parts.vision import DetectorParams, detect_markers
+from tfservo.parts.worlds import gl
+from tfservo.parts.worlds.mujoco_world import MujocoWorld
 
 GEOM = sensor.Geometry()
 INTR = sensor.Intrinsics(640, 480, 90.0)

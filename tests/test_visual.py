@@ -26,8 +26,8 @@ from conftest import SCENARIOS
 from PIL import Image
 
 import tfservo
-from tfservo import figures
-from tfservo.report import build_report
+from tfservo.apps import figures
+from tfservo.apps.report import build_report
 
 VISUAL = Path(__file__).parent / "visual"
 UPDATE = os.environ.get("TFSERVO_UPDATE_VISUAL") == "1"

@@ -11,27 +11,27 @@ The Python API (the CLI is a client of it)::
     result = sim.run()                        # or sim.step() repeatedly
     result.metrics["max_norm_g_after"], result.trajectory.g, result.checks
     result.save("runs/fig4")                  # the files `tfservo run` writes (recording: an observer)
-    tfservo.analyze(scn, run_dir="runs/fig4") # the theory known before the run, beside the run (tfservo.theory)
+    tfservo.analyze(scn, run_dir="runs/fig4") # the theory known before the run, beside the run (tfservo.runner.theory)
 """
 
 from __future__ import annotations
 
-from .analyze import analyze
-from .api import load_scenario, run_scenario
-from .build import BuildContext, BuildError, build
-from .calibration import Calibration, EstimationError, calibrate
-from .camera import Measurement, ProjectionCamera, RenderedCamera
-from .control import ControlOutput, PanTracker, Saturation, TFController
-from .estimators import ModelBasedEstimator, ModelFreeEstimator, TrueEstimator
-from .interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
-from .motion import STILL, FunctionMotion, Segment, SegmentsMotion, csv_motion, expression_motion
-from .observers import BaseObserver, MetricsObserver, ProgressBar, RerunRecorder, TrajectoryWriter
-from .registry import REGISTRY, register
-from .scenario import Scenario, ScenarioError
-from .sensor import Geometry, Intrinsics
-from .simulation import Result, RunFailed, Simulation, Step
-from .trajectory import COLUMNS, Trajectory
-from .transverse import TransverseFunction
+from .apps.analyze import analyze
+from .apps.api import load_scenario, run_scenario
+from .core.interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
+from .laws.sensor import Geometry, Intrinsics
+from .laws.transverse import TransverseFunction
+from .parts.calibration import Calibration, EstimationError, calibrate
+from .parts.camera import Measurement, ProjectionCamera, RenderedCamera
+from .parts.control import ControlOutput, PanTracker, Saturation, TFController
+from .parts.estimators import ModelBasedEstimator, ModelFreeEstimator, TrueEstimator
+from .parts.motion import STILL, FunctionMotion, Segment, SegmentsMotion, csv_motion, expression_motion
+from .runner.build import BuildContext, BuildError, build
+from .runner.observers import BaseObserver, MetricsObserver, ProgressBar, RerunRecorder, TrajectoryWriter
+from .runner.registry import REGISTRY, register
+from .runner.scenario import Scenario, ScenarioError
+from .runner.simulation import Result, RunFailed, Simulation, Step
+from .runner.trajectory import COLUMNS, Trajectory
 
 __version__ = "0.2.0"
 

@@ -24,7 +24,7 @@ from sphinx.util.docutils import SphinxDirective
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))  # the checkout's package, installed or not
 
-# The reference imports every module, and none of them needs GL for that (tfservo.worlds.mujoco_world imports
+# The reference imports every module, and none of them needs GL for that (tfservo.parts.worlds.mujoco_world imports
 # mujoco on first use only). Should an import reach mujoco anyway, it binds no GL backend: no probe subprocess, no
 # context, no display. A MUJOCO_GL set by the user is kept.
 os.environ.setdefault("MUJOCO_GL", "disable")
@@ -47,7 +47,7 @@ html_title = f"tfservo {release} API"
 
 default_role = "py:obj"  # a `name` in single backticks is a cross-reference (code where unresolved), not emphasis
 # Each object is documented once, on the page of the module that defines it: a module's ``__all__`` may re-export
-# names from elsewhere (tfservo.worlds.base re-exports World), so it does not choose the members.
+# names from elsewhere (tfservo.parts.worlds.base re-exports World), so it does not choose the members.
 autodoc_default_options = {"members": True, "show-inheritance": True, "ignore-module-all": True}
 autodoc_member_order = "bysource"
 autodoc_typehints = "signature"
@@ -107,8 +107,8 @@ def _reexports() -> dict[str, tuple[str, str]]:
 def _documented_name(target: str, module: str | None) -> str | None:
     """Where the tfservo class or function that ``target`` names (as written in a docstring of ``module``) is
     documented: its defining module and qualified name, then the rest of ``target`` (a method, an attribute).
-    ``tfservo.Simulation`` (a re-export) gives ``tfservo.simulation.Simulation``; ``Calibration`` written in
-    tfservo.estimators (which imports it) gives ``tfservo.calibration.Calibration``. None when it names no such
+    ``tfservo.Simulation`` (a re-export) gives ``tfservo.runner.simulation.Simulation``; ``Calibration`` written in
+    tfservo.parts.estimators (which imports it) gives ``tfservo.parts.calibration.Calibration``. None when it names no such
     object."""
     for path in (target, f"{module}.{target}") if module else (target,):
         parts = path.split(".")

@@ -1,0 +1,108 @@
+"""The few calls a notebook or the CLI makes: load, build, run a scenario with the standard outputs."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from contextlib import ExitStack
+from pathlib import Path
+
+from tfservo.core.interfaces import Observer
+from tfservo.parts.camera import RenderedCamera
+from tfservo.runner import runinfo
+from tfservo.runner.build import build
+from tfservo.runner.metrics import stopped_metrics
+from tfservo.runner.observers import ProgressBar, RerunRecorder, TrajectoryWriter
+from tfservo.runner.outputs import Interrupted, RunDir, StopSignals, write_text_atomic
+from tfservo.runner.scenario import Scenario, load
+from tfservo.runner.simulation import Result
+from tfservo.runner.trajectory import Trajectory
+
+
+def load_scenario(path: Path | str, overrides: Iterable[str] = (), *, ci: bool = False) -> Scenario:
+    """A scenario from a YAML file; ``overrides`` are ``"section.key=value"`` strings (as ``--set``), ``ci``
+    applies the file's ``ci:`` block. Raises :class:`tfservo.ScenarioError` (one line naming the field)."""
+    return load(Path(path), overrides=list(overrides), ci=ci)
+
+
+#: Rows of the in-memory trajectory a :func:`run_scenario` keeps at most (every step up to this, evenly spaced
+#: steps beyond): ~2.2 MB, 5.5 min at 30 Hz. The metrics see every step and trajectory.csv streams every row.
+TRAJECTORY_MAX_ROWS = 10_000
+
+
+def run_scenario(
+    scenario: Scenario,
+    out_dir: Path | str | None = None,
+    *,
+    record: bool = True,
+    spawn: bool = False,
+    connect: str | None = None,
+    progress: bool = True,
+    observers: Iterable[Observer] = (),
+    log: Callable[[str], None] = print,
+    trajectory_max_rows: int | None = TRAJECTORY_MAX_ROWS,
+) -> Result:
+    """Build and run ``scenario`` as ``tfservo run`` does, writing its files to ``out_dir`` (if given).
+
+    Outputs: ``scenario.resolved.yaml`` and ``run.json`` (first), ``trajectory.csv`` (streamed), ``recording.rrd``
+    (when ``record`` and the scenario's ``recording.enabled``; ``spawn``/``connect`` stream to a viewer),
+    ``figure.png``, ``metrics.json`` (last). ``out_dir`` is owned for the run (:class:`tfservo.runner.outputs.RunDir`:
+    locked, an earlier run's files removed; another run holding it raises :class:`tfservo.runner.outputs.OutputError`)
+    and every file is written through a temporary file and a rename.
+
+    A run that fails, or is stopped by SIGINT, SIGTERM or SIGHUP (:class:`tfservo.runner.outputs.StopSignals`, in the
+    main thread) during the build, the loop or the writing, still writes them: ``metrics.json`` says
+    ``interrupted`` and ``stopped_in`` (``build``, ``loop``, ``writing``; stopped in the build, no step ran and
+    no recording exists). A file that cannot be written after the loop is listed in ``Result.output_errors``
+    (and metrics.json's ``output_errors``) and the others are still written. Build errors raise
+    :class:`tfservo.BuildError` before the loop starts. ``trajectory_max_rows`` bounds ``Result.trajectory``
+    (None: every step). When nothing records the run and no ``observers`` are given, a rendered camera reads
+    back only the pixels its detector needs (``RenderedCamera.keep_images``).
+    """
+    with ExitStack() as stack:
+        stop = StopSignals.current() or stack.enter_context(StopSignals())
+        out = None
+        if out_dir is not None:
+            out = stack.enter_context(RunDir(Path(out_dir))).path
+            write_text_atomic(out / "scenario.resolved.yaml", scenario.to_yaml())
+            runinfo.write(out, scenario)  # run.json: overrides, version, start time (tfservo.runner.runinfo)
+        t0 = time.perf_counter()
+        try:
+            with stop.raising():
+                sim = build(scenario, log=log)
+        except KeyboardInterrupt as e:
+            return _stopped_in_build(scenario, out, e, time.perf_counter() - t0)
+        sim.trajectory_max_rows = trajectory_max_rows
+        obs: list[Observer] = [ProgressBar()] if progress else []
+        if out is not None:
+            obs.append(TrajectoryWriter(out / "trajectory.csv"))
+        want_file = record and scenario.recording.enabled and out is not None
+        if want_file or spawn or connect:
+            obs.append(
+                RerunRecorder(
+                    out / "recording.rrd" if want_file and out is not None else None, spawn=spawn, connect=connect
+                )
+            )
+        extra = list(observers)
+        obs.extend(extra)
+        if not (want_file or spawn or connect or extra) and isinstance(sim.camera, RenderedCamera):
+            sim.camera.keep_images = False  # nothing looks at the images: read back only what detection needs
+        result = sim.run(observers=obs, should_stop=lambda: stop.name)
+        if out is not None:
+            result.save(out, trajectory=False, metrics=False)
+        if stop.requested and not result.interrupted:  # the signal came after the loop: the outputs are whole
+            result.mark_interrupted(f"interrupted ({stop.name}) while writing the outputs", "writing")
+        if out is not None:
+            result.write_metrics(out)
+        return result
+
+
+def _stopped_in_build(scenario: Scenario, out: Path | None, e: KeyboardInterrupt, wall_s: float) -> Result:
+    """The Result (and files) of a run stopped before its loop: metrics.json with ``interrupted`` and
+    ``stopped_in: build``, a trajectory.csv with its header only."""
+    why = f"interrupted ({e.args[0]})" if isinstance(e, Interrupted) else "interrupted"
+    m = stopped_metrics(scenario, error=f"{why} during the build", interrupted=True, stage="build", wall_s=wall_s)
+    res = Result(scenario, Trajectory(1), m, m["error"], interrupted=True)
+    if out is not None:
+        res.save(out, figure=False)
+    return res

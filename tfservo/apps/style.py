@@ -1,0 +1,66 @@
+"""One name, one colour and one line style for each thing both figure.png and the Rerun recording draw.
+
+A reader who has seen ``ε_f`` as a grey dashed line in figure.png finds the same grey dashed ``ε_f`` in the
+recording's norm plot. :mod:`tfservo.apps.figures` reads :attr:`Style.hex`, the recording (:mod:`tfservo.apps.record`)
+reads :attr:`Style.rgb`; both read :attr:`Style.label` and :attr:`Style.dashed`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Style:
+    """How one series is drawn: ``label`` (the legend / series name), ``rgb`` (0..255), ``dashed`` (bounds are)."""
+
+    label: str
+    rgb: tuple[int, int, int]
+    dashed: bool = False
+
+    @property
+    def hex(self) -> str:
+        """The colour as ``#rrggbb`` (matplotlib)."""
+        return "#{:02x}{:02x}{:02x}".format(*self.rgb)
+
+
+#: ||g||, the true tracking error (and the true robot's pose and path)
+NORM_G = Style("‖g‖", (31, 119, 180))
+#: ||z_hat||, the controller's estimated transverse error (and the estimated robot's pose and path)
+NORM_ZHAT = Style("‖ẑ‖", (255, 127, 14))
+#: eps_f, the transverse-function bound on ||g|| under ideal tracking (Prop. III.1)
+EPS_F = Style("ε_f", (110, 110, 110), dashed=True)
+#: the a-priori ultimate bound of the ideal case, eps_f + ||c_r||max ∫||e^{Ks}||ds (tfservo.runner.theory.bound_ideal)
+BOUND_IDEAL = Style("a-priori bound ε_f + ‖c_r‖·∫‖e^{Ks}‖", (192, 57, 43), dashed=True)
+#: the bound a scenario's ultimate-bound check uses (its expect: expression, a priori or a reviewed reference)
+BOUND_CHECK = Style("checked bound", (142, 68, 173), dashed=True)
+#: Proposition IV.1 with gamma1 observed on the run itself: a consistency check, not an a-priori bound
+BOUND_OBSERVED_G1 = Style("Prop. IV.1 with observed γ1 (consistency)", (200, 170, 40), dashed=True)
+#: the reference frame F_r (pose g_or, path)
+REFERENCE = Style("reference F_r", (85, 85, 85))
+#: the detected image points (rings in the camera view)
+DETECTED = Style("detected", (255, 200, 0))
+#: the image points the estimator predicts from g_hat (dots)
+PREDICTED = Style("predicted from ĝ", (230, 0, 230))
+#: the exact projection of the true markers, where the world knows it
+TRUE_PROJECTION = Style("true projection", (0, 200, 200))
+#: xi, the pan angle (figure.png's pan panel)
+XI = Style("ξ (pan angle)", (44, 160, 44))
+#: s_2 = s_m, the middle marker's signal that the pan law (eq. 23) drives to s_2*
+S_M = Style("s₂ = s_m (middle marker)", (140, 86, 75))
+
+#: every style by a short key
+ALL: dict[str, Style] = {
+    "norm_g": NORM_G,
+    "norm_zhat": NORM_ZHAT,
+    "eps_f": EPS_F,
+    "bound_ideal": BOUND_IDEAL,
+    "bound_check": BOUND_CHECK,
+    "bound_observed_gamma1": BOUND_OBSERVED_G1,
+    "reference": REFERENCE,
+    "detected": DETECTED,
+    "predicted": PREDICTED,
+    "true_projection": TRUE_PROJECTION,
+    "xi": XI,
+    "s_m": S_M,
+}

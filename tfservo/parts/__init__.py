@@ -1,0 +1,1 @@
+"""The parts a run is made of: cameras, vision, estimators, calibration, controllers, motions, faults, worlds."""

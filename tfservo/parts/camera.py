@@ -1,0 +1,219 @@
+"""Cameras: what a World's sensor delivers each frame, in the scenario's units.
+
+``ProjectionCamera`` is the exact projection phi of section V from the world's true camera pose (the kinematic
+backend's analytic sensor, and the MuJoCo backend's ``sensor: projection``). Detection noise is Gaussian on the
+pixel column. ``LowPass`` is the first-order filter of section VI.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol, cast, runtime_checkable
+
+import numpy as np
+
+from tfservo.core.interfaces import World
+from tfservo.laws import kernels, sensor
+
+if TYPE_CHECKING:
+    from tfservo.parts.vision import MarkerTracker
+    from tfservo.runner.build import BuildContext
+    from tfservo.runner.scenario import Scenario
+
+
+def _marker_tracker() -> MarkerTracker:
+    from tfservo.parts.vision import (
+        MarkerTracker,  # cv2 is imported with the first rendered camera, not with this module
+    )
+
+    return MarkerTracker()
+
+
+@dataclass
+class Measurement:
+    """One frame: signal s = (l, m, r) in scenario units, per-point validity, pixels (u, v) of each point."""
+
+    s: np.ndarray  #: (3,) metric (Y/X in F_s, dimensionless) or pixel columns u [px], per ``units``
+    valid: np.ndarray  #: (3,) bool
+    px: np.ndarray  #: (3, 2) detected (u, v) [px], NaN where invalid
+    image: np.ndarray | None = None  #: H x W x 3 uint8 where rendered
+    true_px: np.ndarray | None = None  #: (3, 2) exact projection from the true pose [px], for the detection error
+    detected_px: np.ndarray | None = None  #: (3, 2) what the image processing found [px], before injected noise
+
+    @property
+    def all_valid(self) -> bool:
+        """Whether all three points L, M, R are valid in this frame (only then is ``s`` used)."""
+        return bool(np.all(self.valid))
+
+
+def exact_pixels(g_ts: np.ndarray, geom: sensor.Geometry, intr: sensor.Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Exact (u, v) [px] of L, M, R from g_ts (F_s in F_t; m, m, rad) and their visibility; the points are at the
+    camera's height, so v = c_y."""
+    s = sensor.phi(g_ts, geom.points_t)
+    u = intr.to_pixels(s)
+    px = np.stack([u, np.full(3, intr.cy)], -1)
+    return px, sensor.visible(g_ts, geom.points_t, intr)
+
+
+def to_units(u_px: np.ndarray, intr: sensor.Intrinsics, units: str) -> np.ndarray:
+    """Pixel columns u [px] to the signal in scenario units: u itself, or s = Y/X (DESIGN.md: u = c_x - f_x s)."""
+    return np.asarray(u_px, dtype=float) if units == "pixels" else intr.to_metric(u_px)
+
+
+@dataclass
+class _Camera:
+    """What every camera needs: the world's geometry, intrinsics, signal units, pixel noise and the run's RNG."""
+
+    geom: sensor.Geometry
+    intr: sensor.Intrinsics
+    units: str
+    noise_px: float  #: sigma of the Gaussian noise added to each detected column [px]
+    rng: np.random.Generator
+
+
+@dataclass
+class ProjectionCamera(_Camera):
+    """The analytic sensor: s = phi(g_ts) from the world's true g_ts, plus optional pixel noise.
+
+    It sees what the rendered camera's detector would (:func:`tfservo.laws.kernels.marker_detected`): a marker sphere
+    of ``marker_radius`` [m] is detected only when its whole image lies inside the image (``border_px`` from the
+    border) and covers at least ``min_area_px`` [px^2]; a far or out-of-view target is lost, as with the renderer.
+    """
+
+    marker_radius: float = sensor.DEFAULT_MARKER_RADIUS_M  #: radius of the marker spheres [m]
+    min_area_px: float = sensor.MIN_MARKER_AREA_PX  #: the detector's smallest marker image [px^2]
+    border_px: float = sensor.IMAGE_BORDER_PX  #: a marker image closer than this to the border is clipped [px]
+
+    def __post_init__(self) -> None:
+        self._points = tuple((float(x), float(y)) for x, y in self.geom.points_t)
+        i = self.intr
+        self._fx, self._cx, self._cy = float(i.fx), float(i.cx), float(i.cy)
+        self._limits = (
+            float(i.fx), float(i.width), float(i.height), float(self.marker_radius), float(self.min_area_px),
+            float(self.border_px),
+        )  # fmt: skip
+
+    def measure(self, world: World) -> Measurement:
+        """The exact projection s = Y/X from the world's true g_ts (phi, section V), u = c_x - f_x s, Gaussian
+        pixel noise on u; NaN pixels where a point is not detectable (behind the camera, its image not wholly
+        inside the image, or smaller than the detector accepts)."""
+        x, y, th = world.g_ts().tolist()
+        fx, cx, cy = self._fx, self._cx, self._cy
+        o, lim = kernels.SCALAR, self._limits
+        u_true, ok = [], []
+        for X, Y in kernels.points_in_camera(o, (x, y, th), self._points):
+            u_true.append(cx - fx * (Y / X if X != 0.0 else math.copysign(math.inf, Y)))
+            ok.append(bool(kernels.marker_detected(o, X, Y, *lim)))
+        u = u_true
+        if self.noise_px > 0:
+            n = self.rng.normal(0.0, self.noise_px, 3).tolist()
+            u = [u_true[0] + n[0], u_true[1] + n[1], u_true[2] + n[2]]
+        nan = math.nan
+        u = [u[0] if ok[0] else nan, u[1] if ok[1] else nan, u[2] if ok[2] else nan]
+        valid = np.array(ok)
+        px_true = np.array([[u_true[0], cy], [u_true[1], cy], [u_true[2], cy]])
+        px = np.array([[u[0], cy if ok[0] else nan], [u[1], cy if ok[1] else nan], [u[2], cy if ok[2] else nan]])
+        s = np.array(u if self.units == "pixels" else [(cx - u[0]) / fx, (cx - u[1]) / fx, (cx - u[2]) / fx])
+        return Measurement(s, valid, px, None, px_true)
+
+
+@dataclass
+class LowPass:
+    """First-order low-pass y' = (x - y) / tau, tau = 1 / (2 pi f_c), discretised exactly for a held input."""
+
+    cutoff_hz: float  #: cut-off frequency f_c [Hz]
+    state: np.ndarray | None = None  #: the filtered signal y (None before the first sample)
+
+    def __call__(self, x: np.ndarray, dt: float) -> np.ndarray:
+        if self.state is None:
+            self.state = np.array(x, dtype=float)
+        else:
+            a = 1.0 - np.exp(-2.0 * np.pi * self.cutoff_hz * dt)
+            self.state = self.state + a * (np.asarray(x, dtype=float) - self.state)
+        return self.state.copy()
+
+
+@runtime_checkable
+class RenderingWorld(World, Protocol):
+    """A world that renders its pan camera and knows the exact pixels of the markers (the MuJoCo backend)."""
+
+    def render(self) -> np.ndarray:
+        """RGB image of the pan camera, (H, W, 3) uint8."""
+        ...
+
+    def true_pixels(self) -> np.ndarray:
+        """Exact (u, v) [px] of L, M, R, shape (3, 2)."""
+        ...
+
+    def true_visible(self) -> np.ndarray:
+        """Per point: in front of the camera and inside the field of view, shape (3,) bool."""
+        ...
+
+
+@dataclass
+class RenderedCamera(_Camera):
+    """The MuJoCo backend's camera: render the pan camera's image, detect L, M, R (tfservo.parts.vision), add optional
+    pixel noise. ``true_px`` is MuJoCo's exact projection (camprojection sensors), for the detection error.
+
+    Detection runs in regions of interest around where the previous frames saw the markers, with a whole-image
+    search where that fails (:class:`tfservo.parts.vision.MarkerTracker`, ``tracker``): the same detections as
+    :func:`tfservo.parts.vision.detect_markers` on each frame, at a fraction of the cost. With ``keep_images`` False
+    (what :func:`tfservo.apps.api.run_scenario` sets when nothing records the run) a world that can (``render_frame``)
+    reads back only those regions, and ``Measurement.image`` is None.
+    """
+
+    tracker: MarkerTracker = field(default_factory=lambda: _marker_tracker())  #: the frame-to-frame detector
+    keep_images: bool = True  #: attach each frame's whole image to its Measurement (a recording needs them)
+    _world_type: type | None = field(default=None, init=False, repr=False, compare=False)
+    last_timings: tuple[float, float] | None = field(default=None, init=False, repr=False, compare=False)
+    """(render, detection) wall seconds of the latest frame (the bench's stage split)."""
+
+    def measure(self, world: World) -> Measurement:
+        """Render, detect, add noise; ``world`` must be a :class:`RenderingWorld` (the MuJoCo backend)."""
+        if type(world) is not self._world_type:  # a protocol isinstance costs ~50 us: once per world type
+            if not isinstance(world, RenderingWorld):
+                raise TypeError(f"a RenderedCamera needs a world that renders (got {type(world).__name__})")
+            self._world_type = type(world)
+        world = cast(RenderingWorld, world)
+        render_frame = None if self.keep_images else getattr(world, "render_frame", None)
+        t0 = time.perf_counter()
+        if render_frame is not None:
+            image = None
+            frame = render_frame()
+            t1 = time.perf_counter()
+            det = self.tracker.detect(frame, fx=self.intr.fx)
+        else:
+            image = world.render()
+            image.flags.writeable = False  # observers share it (a recorder encodes it on its own thread)
+            t1 = time.perf_counter()
+            det = self.tracker.detect(image, fx=self.intr.fx)
+        self.last_timings = (t1 - t0, time.perf_counter() - t1)
+        px = det.uv.copy()
+        valid = np.asarray(det.valid, dtype=bool)
+        if self.noise_px > 0:
+            px[valid, 0] += self.rng.normal(0.0, self.noise_px, int(valid.sum()))
+        true_px = world.true_pixels().astype(float)
+        true_px[~world.true_visible()] = np.nan
+        return Measurement(to_units(px[:, 0], self.intr, self.units), valid, px, image, true_px, det.uv)
+
+
+def marker_radius(scn: Scenario) -> float:
+    """The target's marker radius [m]: ``target.marker_radius``, else ``physics.marker_radius`` (its old name),
+    else the model's (:data:`tfservo.laws.sensor.DEFAULT_MARKER_RADIUS_M`)."""
+    r = scn.target.marker_radius if scn.target.marker_radius is not None else scn.physics.marker_radius
+    return float(r) if r is not None else sensor.DEFAULT_MARKER_RADIUS_M
+
+
+def make_projection(ctx: BuildContext) -> ProjectionCamera:
+    """``camera.sensor: projection`` (the kinematic backend's only sensor): the analytic camera, with the
+    rendered detector's field of view and smallest marker image."""
+    c = ctx.scenario.camera
+    return ProjectionCamera(ctx.geometry, ctx.intrinsics, c.units, c.noise_px, ctx.rng, marker_radius(ctx.scenario))
+
+
+def make_rendered(ctx: BuildContext) -> RenderedCamera:
+    """``camera.sensor: rendered`` (the MuJoCo backend's default): render, then detect (tfservo.parts.vision)."""
+    c = ctx.scenario.camera
+    return RenderedCamera(ctx.geometry, ctx.intrinsics, c.units, c.noise_px, ctx.rng)

@@ -1,0 +1,1 @@
+"""Running a scenario: the schema, the registry and its adapters, the build, the loop, metrics and outputs."""

@@ -1,0 +1,199 @@
+"""Build a :class:`tfservo.Simulation` from a scenario: every part from the registry unless given.
+
+Order: motion -> world -> camera -> (world at the reference) -> estimator (the model-free one calibrates through
+the world and camera here) -> controller -> pan control -> (world at the initial pose). Each factory receives the
+:class:`BuildContext`, which holds what was built before it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tfservo.core.interfaces import Camera, Controller, Estimator, Motion, OracleEstimator, PanControl, World
+from tfservo.laws import se2, sensor
+from tfservo.parts import faults
+from tfservo.parts.calibration import Calibration
+from tfservo.parts.camera import LowPass
+from tfservo.parts.control import PanTracker
+from tfservo.runner import theory
+from tfservo.runner.registry import REGISTRY
+from tfservo.runner.scenario import Scenario
+from tfservo.runner.simulation import Simulation
+
+
+class BuildError(ValueError):
+    """A scenario's parts could not be built (a value the schema cannot check alone, a failed calibration)."""
+
+
+@dataclass
+class BuildContext:
+    """What a component factory gets: the scenario, the run's RNG, the world's geometry and image, a log, and
+    the parts built so far (``motion``, ``world``, ``camera``, ``calibration``)."""
+
+    scenario: Scenario  #: the validated scenario
+    rng: np.random.Generator  #: the run's random generator (camera noise, then calibration)
+    geometry: sensor.Geometry  #: the world's geometry: target triangle, g_tr, camera mount [m, rad]
+    intrinsics: sensor.Intrinsics  #: the world's camera image [px, deg]
+    log: Callable[[str], None] = print  #: where build messages go
+    motion: Motion | None = None  #: built first
+    world: World | None = None  #: built second
+    camera: Camera | None = None  #: built third
+    calibration: Calibration | None = None  #: set by an estimator factory that calibrates (model_free)
+
+
+def geometry(scn: Scenario) -> sensor.Geometry:
+    """The world's geometry: target triangle (a, b), g_tr and the camera mount (d, lateral)."""
+    t, (d, lateral) = scn.target, scn.camera.mount
+    return sensor.Geometry(t.a, t.b, (t.g_tr[0], t.g_tr[1], t.g_tr[2]), d, lateral)
+
+
+def intrinsics(scn: Scenario) -> sensor.Intrinsics:
+    """The camera image: width, height [px] and horizontal field of view [deg]."""
+    return sensor.Intrinsics(scn.camera.width, scn.camera.height, scn.camera.fovx_deg)
+
+
+def _signal_star(scn: Scenario, geom: sensor.Geometry, intr: sensor.Intrinsics) -> np.ndarray:
+    """s* = phi_s(0, xi*) in scenario units (the signal at the reference), from the world's geometry."""
+    s = sensor.phi_s(np.zeros(3), scn.camera.pan.xi_star, geom)
+    return intr.to_pixels(s) if scn.camera.units == "pixels" else s
+
+
+def build(
+    scenario: Scenario,
+    *,
+    world: World | None = None,
+    camera: Camera | None = None,
+    estimator: Estimator | OracleEstimator | None = None,
+    controller: Controller | None = None,
+    pan: PanControl | None = None,
+    motion: Motion | None = None,
+    rng: np.random.Generator | None = None,
+    log: Callable[[str], None] = print,
+) -> Simulation:
+    """A :class:`Simulation` of ``scenario``; any part given replaces the one the scenario names.
+
+    ``rng`` defaults to ``np.random.default_rng(scenario.seed)`` (shared by the camera noise and the calibration,
+    in that order of use). A given ``world`` is reset to the scenario's initial state. Raises :class:`BuildError`
+    when a part cannot be built.
+    """
+    t0 = time.perf_counter()
+    scn = scenario
+    ctx = BuildContext(scn, rng if rng is not None else np.random.default_rng(scn.seed), geometry(scn), intrinsics(scn))
+    ctx.log = log
+    try:
+        return _build(ctx, t0, world, camera, estimator, controller, pan, motion)
+    except BuildError:
+        raise
+    except (ValueError, RuntimeError) as e:  # e.g. not transverse, calibration failed, no GL
+        raise BuildError(str(e).splitlines()[0] if str(e) else type(e).__name__) from e
+
+
+def _build(
+    ctx: BuildContext,
+    t0: float,
+    world: World | None,
+    camera: Camera | None,
+    estimator: Estimator | OracleEstimator | None,
+    controller: Controller | None,
+    pan: PanControl | None,
+    motion: Motion | None,
+) -> Simulation:
+    scn = ctx.scenario
+    spec = scn.target.motion
+    params = getattr(spec, "params", {})
+    ctx.motion = motion if motion is not None else REGISTRY.create("motion", spec.kind, ctx, **params)
+    ctx.world = world if world is not None else REGISTRY.create("world", scn.backend, ctx)
+    ctx.world.motion = ctx.motion
+    sensor_kind = scn.camera.sensor or ("rendered" if scn.backend == "mujoco" else "projection")
+    ctx.camera = camera if camera is not None else REGISTRY.create("camera", sensor_kind, ctx)
+    xi_star = scn.camera.pan.xi_star
+    ctx.world.reset(np.zeros(3), np.zeros(3), xi_star)  # at the reference, for a calibration
+    if estimator is None:
+        t_est = time.perf_counter()
+        e = scn.estimator
+        estimator = REGISTRY.create("estimator", e.kind, ctx, **e.params)
+        cal = ctx.calibration
+        if cal is not None:
+            ctx.log(
+                f"calibration ({cal.source}, {cal.samples} samples): cond(J_s_g) = {np.linalg.cond(cal.J_s_g):.3g}, "
+                f"residual rms {cal.residual_rms:.3g} in {time.perf_counter() - t_est:.1f} s"
+            )
+    cal = ctx.calibration if ctx.calibration is not None else getattr(estimator, "calibration", None)
+    if controller is None:
+        c = scn.controller
+        controller = REGISTRY.create("controller", c.kind, ctx, **c.params)
+    th = dict(controller.theory())
+    k_s = 0.0
+    if pan is None:
+        pan, k_s = _pan(ctx, cal)
+    elif isinstance(pan, PanTracker):
+        k_s = pan.k_s
+    cr_max = ctx.motion.cr_max(scn.duration)
+    th |= {"k_s": k_s, "cr_max": cr_max, "eps_bar": th["eps_f"] + cr_max / th["k"]}
+    prior = _prior(ctx, controller, estimator, pan)
+    th |= theory.theory_numbers(prior)
+    g_om0 = se2.compose(np.zeros(3), np.asarray(scn.robot.initial_error, dtype=float))
+    ctx.world.reset(np.zeros(3), g_om0, scn.robot.initial_xi)
+    lowpass = LowPass(scn.camera.lowpass_hz) if scn.camera.lowpass_hz else None
+    run_world, run_camera = faults.wrap(scn, ctx.world, ctx.camera, ctx.intrinsics)  # after the calibration
+    return Simulation(
+        scn,
+        run_world,
+        run_camera,
+        estimator,
+        controller,
+        pan,
+        ctx.motion,
+        ctx.geometry,
+        calibration=cal,
+        lowpass=lowpass,
+        theory=th,
+        prior=prior,
+        build_s=time.perf_counter() - t0,
+        log=ctx.log,
+        on_lost=faults.lost_policy(scn, ctx.intrinsics),
+    )
+
+
+def _prior(ctx: BuildContext, controller: Controller, estimator: object, pan: PanControl) -> dict[str, Any]:
+    """The a-priori theory (:func:`tfservo.runner.theory.prior`, before the loop). Its discretisation warnings also go
+    to
+    the log: a run past those limits misses its bound, and would otherwise do so silently."""
+    assert ctx.motion is not None
+    p = theory.prior(
+        ctx.scenario,
+        controller=controller,
+        estimator=estimator,
+        pan=pan,
+        motion=ctx.motion,
+        geometry=ctx.geometry,
+        intrinsics=ctx.intrinsics,
+    )
+    for w in p["warnings"]:
+        if w.startswith("discretisation") or w.startswith("no ideal-case bound"):
+            ctx.log(f"warning: {w}")
+    return p
+
+
+def _pan(ctx: BuildContext, cal: Calibration | None) -> tuple[PanTracker, float]:
+    """Eq. (23)'s pan control with k_s from the scenario; ``auto``: 1/k_s = -d phi_hat_s,2 / d xi (section VI)."""
+    scn = ctx.scenario
+    p = scn.camera.pan
+    if p.ks == "auto":
+        if cal is None:
+            raise BuildError("camera.pan.ks: 'auto' needs a calibrated estimator (its d phi_s / d xi)")
+        k_s = -1.0 / float(cal.J_s_xi[1])
+    else:
+        k_s = float(p.ks)
+        if scn.camera.units == "pixels" and p.mode == "track" and k_s > 0:
+            ctx.log(
+                "warning: camera.pan.ks > 0 with pixel units destabilises eq. (23) (u = c_x - f_x m flips the "
+                "sign); use a negative gain or 'auto'"
+            )
+    s_star_m = float(cal.s_star[1]) if cal is not None else float(_signal_star(scn, ctx.geometry, ctx.intrinsics)[1])
+    return PanTracker(p.mode, k_s, s_m_star=s_star_m, xi_star=p.xi_star), k_s
