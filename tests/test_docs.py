@@ -35,6 +35,7 @@ MODULES = (
     "tfservo.runner.observers",
     "tfservo.runner.trajectory",
     "tfservo.core.interfaces",
+    "tfservo.core.version",
     "tfservo.parts.estimators",
     "tfservo.parts.calibration",
     "tfservo.parts.control",

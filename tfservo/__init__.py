@@ -19,6 +19,7 @@ from __future__ import annotations
 from .apps.analyze import analyze
 from .apps.api import load_scenario, run_scenario
 from .core.interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
+from .core.version import __version__ as __version__
 from .laws.sensor import Geometry, Intrinsics
 from .laws.transverse import TransverseFunction
 from .parts.calibration import Calibration, EstimationError, calibrate
@@ -32,8 +33,6 @@ from .runner.registry import REGISTRY, register
 from .runner.scenario import Scenario, ScenarioError
 from .runner.simulation import Result, RunFailed, Simulation, Step
 from .runner.trajectory import COLUMNS, Trajectory
-
-__version__ = "0.2.0"
 
 __all__ = [
     "COLUMNS",

@@ -23,7 +23,7 @@ FILE = "run.json"
 
 def run_info(scn: Scenario, *, started_at: _dt.datetime | None = None) -> dict[str, Any]:
     """The ``run.json`` mapping of a run of ``scn`` starting at ``started_at`` (default: now, UTC)."""
-    from tfservo import __version__
+    from tfservo.core.version import __version__
 
     origin = scn.origin
     when = (started_at or _dt.datetime.now(_dt.UTC)).astimezone(_dt.UTC).replace(microsecond=0)
