@@ -1,4 +1,5 @@
-"""The API reference (docs/api): every public name has a docstring, and the Sphinx build has no warnings."""
+"""The documentation (docs/, the API reference in docs/api/): every public name has a docstring, every module is on a
+page, every trajectory.csv column is described, and the Sphinx build has no warnings."""
 
 from __future__ import annotations
 
@@ -18,9 +19,9 @@ from types import ModuleType
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = ROOT / "docs" / "api"
+DOCS = ROOT / "docs"
 
-#: The modules the reference documents (an ``automodule::`` each in docs/api/*.rst), backends included.
+#: The modules the reference documents (an ``automodule::`` each in docs/**/*.rst), backends included.
 MODULES = (
     "tfservo",
     "tfservo.core",
@@ -197,9 +198,19 @@ def test_the_reference_documents_every_module() -> None:
         for p in package.rglob("*.py")
         if p.name != "__main__.py"
     }
-    pages = {m for rst in DOCS.glob("*.rst") for m in re.findall(r"^\.\. automodule:: (\S+)", rst.read_text(), re.M)}
+    pages = {m for rst in DOCS.rglob("*.rst") for m in re.findall(r"^\.\. automodule:: (\S+)", rst.read_text(), re.M)}
     assert on_disk == set(MODULES), f"MODULES differs from tfservo/: {sorted(on_disk ^ set(MODULES))}"
-    assert pages == set(MODULES), f"docs/api/*.rst differs from MODULES: {sorted(pages ^ set(MODULES))}"
+    assert pages == set(MODULES), f"docs/**/*.rst differs from MODULES: {sorted(pages ^ set(MODULES))}"
+
+
+def test_formats_describe_every_trajectory_column() -> None:
+    """docs/formats.rst names every column of trajectory.csv (tfservo.runner.trajectory.COLUMNS), and no other."""
+    from tfservo.runner.trajectory import COLUMNS
+
+    text = (DOCS / "formats.rst").read_text(encoding="utf-8")
+    table = text.split("trajectory.csv columns", 1)[1].split("\nOwned outputs", 1)[0]
+    listed = [c for row in re.findall(r"^   \* - (.+)$", table, re.M) for c in re.findall(r"``(\w+)``", row)]
+    assert listed == list(COLUMNS), f"docs/formats.rst lists {listed}, trajectory.csv has {list(COLUMNS)}"
 
 
 @pytest.mark.skipif(
@@ -207,7 +218,19 @@ def test_the_reference_documents_every_module() -> None:
     reason="sphinx is not installed (pip install -e '.[test]'): the API reference cannot be built",
 )
 def test_sphinx_build_has_no_warnings(tmp_path: Path) -> None:
-    """The build of docs/api as in the README / scripts/test, warnings as errors, into a temporary directory."""
-    cmd = [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html", str(DOCS), str(tmp_path / "html")]
+    """The build of docs/ as in scripts/test, warnings as errors, into a temporary directory."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "sphinx",
+        "-W",
+        "--keep-going",
+        "-q",
+        "-E",
+        "-b",
+        "html",
+        str(DOCS),
+        str(tmp_path / "html"),
+    ]
     proc = subprocess.run(cmd, cwd=ROOT, env=dict(os.environ), capture_output=True, text=True, timeout=150)
     assert proc.returncode == 0, f"sphinx -W failed (exit {proc.returncode}):\n{proc.stderr[-8000:]}"

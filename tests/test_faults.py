@@ -431,19 +431,15 @@ def test_schema():
 
 
 def test_readme_faults_block_runs():
-    """The README's ``faults:`` example is a valid section and runs (Fig. 4, 20 s)."""
-    import re
-
+    """The user guide's ``faults:`` example (docs/guide.rst) is a valid section and runs (Fig. 4, 20 s)."""
     import yaml
+    from docblocks import code_blocks, section
 
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    section = text.split("### Faults and a lost target", 1)[1]
-    block = re.search(r"```yaml\n(.*?)```", section, re.S)
-    assert block is not None
-    faults = yaml.safe_load(block.group(1))["faults"]
+    block = code_blocks(section(ROOT / "docs/guide.rst", "Faults and a lost target"), "yaml")[0]
+    faults = yaml.safe_load(block)["faults"]
     scn = fig4("duration=20")
     data = scn.model_dump(mode="json") | {"faults": faults}
-    res = run(tfservo.runner.scenario.from_dict(data, source="README"))
+    res = run(tfservo.runner.scenario.from_dict(data, source="docs/guide.rst"))
     assert res.scenario.faults.on_lost == "stop" and len(res.scenario.faults.occluders) == 1
     assert res.error is None and res.metrics["detections_lost"] > 0
 

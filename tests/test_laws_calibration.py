@@ -187,7 +187,7 @@ def test_noise_error_against_monte_carlo():
 
 
 # ------------------------------------------------------------------------------------- the design's stated rule
-#: The design's documented coefficients (calibration.design's docstring, README "Calibration"), written out here so
+#: The design's documented coefficients (calibration.design's docstring, docs/guide.rst "Backends"), written out here so
 #: that a changed coefficient in the module is seen: the noise part 0.31 sigma_e / (dg sqrt(P)), the paired
 #: finite-difference part 2.7 dg^2, the noise budget 0.1, averaged noise 0.1 px, at most 64 frames, dg in
 #: [0.02, 0.15], at least 30 samples; the section V defaults (30 samples of +-0.02, one frame, no pairs).
@@ -439,10 +439,10 @@ def test_move_is_a_normalised_sin2_profile(duration, n):
 
 
 def test_manoeuvre_parameters_are_the_documented_ones():
-    """The manoeuvres' parameters are those the README states (Calibration, odometry): mean rates of 0.5 rad/s
+    """The manoeuvres' parameters are those the user guide states (Backends, odometry): mean rates of 0.5 rad/s
     (turn, pan) and 0.05 m/s (drive), at least 1 s a move, 2 mm below which a translation is made straight ahead,
     0.2 s at rest after each; the control step 0.01 s."""
-    readme = (ROOT / "README.md").read_text()
+    readme = " ".join((ROOT / "docs/guide.rst").read_text().split())
     assert "at most 0.5 rad/s in turn and pan and 0.05 m/s in drive" in readme
     assert "each move at least 1 s, a translation under 2 mm made straight ahead, and 0.2 s at rest" in readme
     assert (RATE_TURN, RATE_DRIVE, T_MIN, POS_TOL, SETTLE_S) == (0.5, 0.05, 1.0, 2e-3, 0.2)

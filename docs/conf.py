@@ -1,8 +1,9 @@
-"""Sphinx configuration of the tfservo API reference (built from the docstrings; Sphinx and its builtin theme only).
+"""Sphinx configuration of the tfservo documentation: the guide, the design, the formats, the findings, the tests
+and the API reference built from the docstrings (docs/api/). Sphinx and its builtin theme only.
 
-Build (warnings are errors; ``tests/test_docs.py`` runs the same)::
+Build (warnings are errors; ``scripts/test`` and ``tests/test_docs.py`` run the same)::
 
-    python -m sphinx -W --keep-going -q -b html docs/api build/docs
+    python -m sphinx -W --keep-going -q -E -b html docs build/docs
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from pydantic import BaseModel
 from sphinx.pycode import ModuleAnalyzer
 from sphinx.util.docutils import SphinxDirective
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the checkout's package, installed or not
 
 # The reference imports every module, and none of them needs GL for that (tfservo.parts.worlds.mujoco_world imports
@@ -39,11 +40,11 @@ release = version = tfservo.__version__
 extensions = ["sphinx.ext.autodoc"]
 
 root_doc = "index"
-exclude_patterns = ["_build"]
+exclude_patterns = ["_build", "sweeps", "images"]
 templates_path: list[str] = []
 html_static_path: list[str] = []
 html_theme = "alabaster"
-html_title = f"tfservo {release} API"
+html_title = f"tfservo {release}"
 
 default_role = "py:obj"  # a `name` in single backticks is a cross-reference (code where unresolved), not emphasis
 # Each object is documented once, on the page of the module that defines it: a module's ``__all__`` may re-export
