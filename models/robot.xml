@@ -1,7 +1,7 @@
 <!--
   tfbot: a differential-drive (unicycle) robot with a pan camera, for tfservo.
 
-  Frames (see DESIGN.md):
+  Frames (see docs/design.rst, Frames and signs):
     base        F_m: origin at the midpoint of the wheel axle, x forward (i_m), y left (j_m), z up.
     pan_link    on a vertical hinge at g_ms = (d, lateral) in F_m; pan angle xi, counter-clockwise positive.
     pan_camera  optical centre ON the pan axis; a MuJoCo camera looks along its local -z with +y up, so

@@ -1,4 +1,4 @@
-"""Bad input refused before the run, and exit codes that mean what the README says (issue 10, items 3-4).
+"""Bad input refused before the run, and exit codes that mean what docs/design.rst says (issue 10, items 3-4).
 
 Each hostile case a tester found (issue 10, "Reliability") is here: exit 2, one line ``tfservo: error: FILE: field:
 reason``, no traceback (unless ``--debug``); an error after the run started is exit 3 with ``error.log``.
@@ -189,7 +189,7 @@ def test_limits_can_be_raised_explicitly():
     # the step count follows the control rate, not a fixed 30 Hz
     with pytest.raises(scenario.ScenarioError, match="3e\\+06 control steps"):
         scenario.from_dict(dict(long, duration=1e4, controller=dict(base["controller"], rate_hz=300.0)))
-    day = dict(base, duration=86400, limits={"max_steps": 3_000_000}, recording={"enabled": False})  # the README's
+    day = dict(base, duration=86400, limits={"max_steps": 3_000_000}, recording={"enabled": False})  # the guide's
     assert scenario.from_dict(day).limits.max_steps == 3_000_000
     with pytest.raises(scenario.ScenarioError, match="max_output_mb"):  # recorded: ~6.2 GB estimated
         scenario.from_dict(dict(day, recording={"enabled": True}))

@@ -1,4 +1,4 @@
-"""CLI contract (DESIGN.md): outputs, --set, --check, exit codes, one-line errors without tracebacks."""
+"""CLI contract (docs/design.rst): outputs, --set, --check, exit codes, one-line errors without tracebacks."""
 
 import csv
 import json

@@ -213,6 +213,27 @@ def test_formats_describe_every_trajectory_column() -> None:
     assert listed == list(COLUMNS), f"docs/formats.rst lists {listed}, trajectory.csv has {list(COLUMNS)}"
 
 
+def test_no_reference_to_a_design_file_outside_the_repository() -> None:
+    """The design is docs/design.rst: nothing in the package, the tests or the README names a design file in
+    the shared notes outside the repository."""
+    files = [
+        ROOT / "README.md",
+        *(ROOT / "tfservo").rglob("*.py"),
+        *(ROOT / "tests").glob("*.py"),
+        *DOCS.rglob("*.rst"),
+        *(ROOT / "models").glob("*.xml"),
+        *(f for f in (ROOT / "scripts").iterdir() if f.is_file()),
+    ]
+    needles = ("DESIGN" + ".md", "../" + "shared", "shared" + "/DESIGN")
+    hits = [
+        f"{f.relative_to(ROOT)}:{i}"
+        for f in files
+        for i, line in enumerate(f.read_text().splitlines(), 1)
+        if any(n in line for n in needles)
+    ]
+    assert not hits, "references to a design file outside the repository:\n  " + "\n  ".join(hits)
+
+
 @pytest.mark.skipif(
     importlib.util.find_spec("sphinx") is None,
     reason="sphinx is not installed (pip install -e '.[test]'): the API reference cannot be built",

@@ -91,7 +91,7 @@ def test_se2_group_maps_against_matrices(i):
 
 @pytest.mark.parametrize("theta", [0.0, 0.5, math.pi - 1e-9, math.pi, -math.pi, 3.5, -3.5, 7.0, -10.0, 2 * math.pi])
 def test_wrap_and_norm_closed_form(theta):
-    """theta wrapped to (-pi, pi] (DESIGN.md): the unique w = theta - 2 pi k in that interval; ||g|| its norm."""
+    """theta wrapped to (-pi, pi] (docs/design.rst): the unique w = theta - 2 pi k in that interval; ||g|| its norm."""
     k = math.ceil((theta - math.pi) / (2 * math.pi))
     w = theta - 2 * math.pi * k
     assert -math.pi < w <= math.pi + 1e-15
@@ -319,7 +319,7 @@ def phi_s_oracle(g, xi, geom=GEOM):
     """Section IV-A transcribed with matrices: H_ts = H(g_tr) H(g) H(g_ms(xi)); (X, Y, 1) = H_ts^-1 (P, 1); s = Y/X."""
     H_ts = H(geom.g_tr) @ H(g) @ H((geom.d, geom.lateral, xi))
     inv = np.linalg.inv(H_ts)
-    pts = [(0.0, geom.a), (geom.b, 0.0), (0.0, -geom.a)]  # L, M, R (DESIGN.md)
+    pts = [(0.0, geom.a), (geom.b, 0.0), (0.0, -geom.a)]  # L, M, R (docs/design.rst)
     q = [inv @ np.array([px, py, 1.0]) for px, py in pts]
     return np.array([p[1] / p[0] for p in q]), np.array([p[:2] for p in q])
 

@@ -186,7 +186,7 @@ def test_midpoint_rule_on_the_fewest_equal_substeps(t, dt, max_step_s, n):
 
 
 def test_default_substep_is_5_ms():
-    """README: sub-steps <= 5 ms by default: a 1/30 s control step is 7 midpoint sub-steps of 1/210 s."""
+    """docs/guide.rst: sub-steps <= 5 ms by default: a 1/30 s control step is 7 midpoint sub-steps of 1/210 s."""
     assert motion.expression_motion(WAVY).max_step_s == 0.005
     m = motion.expression_motion(WAVY)
     assert_close(m.integrate(G0, 0.3, 1 / 30), _midpoint(_wavy, G0, 0.3, 1 / 30, 7), 1e-13)

@@ -339,7 +339,7 @@ def _blob_box(img, channel=0):
 
 @pytest.mark.parametrize("axis", [0, 1])
 def test_tracker_roi_is_the_stated_window(axis):
-    """The ROI of a marker seen in the last two frames (README, MarkerTracker): centred on its last position moved
+    """The ROI of a marker seen in the last two frames (docs/guide.rst): centred on its last position moved
     on by its last image motion d, half side 3 r + 8 + |d| / 2 px (r = sqrt(area / pi) of its last blob), floor /
     ceil to pixels; the ROI's detection is kept when the blob ends more than a pixel inside it. The third frame's
     marker is placed, along ``axis`` (0: u, 1: v), where its blob's far edge is the last pixel kept inside the

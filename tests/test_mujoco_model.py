@@ -166,7 +166,7 @@ def test_geometry_edits_reach_the_compiled_model(mj):
 
 
 def test_optical_centre_on_pan_axis_and_axis_along_i_s(world):
-    """The optical centre does not move when the camera pans; g_os = g_om g_ms(xi), eq. in DESIGN.md."""
+    """The optical centre does not move when the camera pans; g_os = g_om g_ms(xi) (docs/design.rst)."""
     g_om = np.array([0.3, -0.2, 0.4])
     for xi in (-1.0, 0.0, 0.7):
         world.teleport(g_om, xi)

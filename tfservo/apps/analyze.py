@@ -9,7 +9,7 @@
 :func:`tfservo.runner.theory.prior` with :data:`tfservo.runner.theory.DENSE_SAMPLING` and, given a run directory
 (metrics.json,
 trajectory.csv), the measured values next to the predicted ones. :func:`write` saves ``analysis.json`` and
-``analysis.png``. Units: SE(2) norms in m and rad mixed (DESIGN.md), rates in rad per control step, times in s.
+``analysis.png``. Units: SE(2) norms in m and rad mixed (docs/design.rst), rates in rad per control step, times in s.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Command line: ``tfservo run | check | analyze | report | sweep | bench`` (exit codes in DESIGN.md: 0 ok, 1
+"""Command line: ``tfservo run | check | analyze | report | sweep | bench`` (exit codes in docs/design.rst: 0 ok, 1
 check failed, 2 bad input, 3 the run failed).
 
 Exit codes: 0 success; 1 only for a failed ``expect:`` bound (``--check``); 2 only for bad input found before the

@@ -1,6 +1,6 @@
 """The typed parts a :class:`tfservo.Simulation` wires together (``typing.Protocol``; structural, no base class).
 
-Data flow per control step (DESIGN.md, "A suggested shape")::
+Data flow per control step (docs/design.rst, "One run")::
 
     frame  = camera.measure(world)                 # eq. phi_s, or render -> detect   (Camera, World)
     g_hat  = estimator.estimate(s, xi)             # eq. (15) / eq. (14)                (Estimator)

@@ -6,7 +6,7 @@ thus advance one run (no numpy call per 3-vector: a control step costs a few mic
 (:mod:`tfservo.runner.batch`). The numpy-array functions of :mod:`tfservo.laws.se2`, :mod:`tfservo.laws.transverse` and
 :mod:`tfservo.laws.sensor` stay the reference implementations these are tested against.
 
-Equation numbers are the paper's; frames as in DESIGN.md (``g`` = g_rm, ``g_ts`` camera in target frame).
+Equation numbers are the paper's; frames as in docs/design.rst (``g`` = g_rm, ``g_ts`` camera in target frame).
 """
 
 from __future__ import annotations
@@ -140,7 +140,7 @@ def between(o: Ops, a: GLike, b: GLike) -> G:
 
 
 def norm(o: Ops, g: GLike) -> Num:
-    """||g|| = sqrt(x^2 + y^2 + theta^2), theta wrapped (DESIGN.md)."""
+    """||g|| = sqrt(x^2 + y^2 + theta^2), theta wrapped (docs/design.rst)."""
     t = wrap(o, g[2])
     return o.sqrt(g[0] * g[0] + g[1] * g[1] + t * t)
 

@@ -1,7 +1,7 @@
 """SE(2) group algebra on ``(..., 3)`` arrays ``(x, y, theta)`` (paper section III-A).
 
 All functions are pure and vectorised over leading batch axes. Angles are radians; the
-distance ``norm`` wraps theta to (-pi, pi] (DESIGN.md).
+distance ``norm`` wraps theta to (-pi, pi] (docs/design.rst).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The camera signal model of section V: phi(g_ts), phi_s(g, xi), its Jacobians, intrinsics.
 
-Conventions (DESIGN.md): the target points in F_t are L = (0, a), M = (b, 0), R = (0, -a); the planar camera
+Conventions (docs/design.rst): the target points in F_t are L = (0, a), M = (b, 0), R = (0, -a); the planar camera
 frame F_s has i_s along the optical axis and j_s to the left; a point at (X, Y) in F_s gives the metric signal
 s = Y / X (positive to the left) and the pixel column u = c_x - f_x * s.
 """

@@ -58,7 +58,7 @@ def exact_pixels(g_ts: np.ndarray, geom: sensor.Geometry, intr: sensor.Intrinsic
 
 
 def to_units(u_px: np.ndarray, intr: sensor.Intrinsics, units: str) -> np.ndarray:
-    """Pixel columns u [px] to the signal in scenario units: u itself, or s = Y/X (DESIGN.md: u = c_x - f_x s)."""
+    """Pixel columns u [px] to the signal in scenario units: u itself, or s = Y/X (docs/design.rst: u = c_x - f_x s)."""
     return np.asarray(u_px, dtype=float) if units == "pixels" else intr.to_metric(u_px)
 
 

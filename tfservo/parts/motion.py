@@ -1,4 +1,4 @@
-"""Target motions: the reference's body velocity c_r(t) = (v_x, v_y, omega) in F_r (DESIGN.md), and its integral.
+"""Target motions: the reference's body velocity c_r(t) = (v_x, v_y, omega) in F_r (docs/design.rst), and its integral.
 
 The reference frame F_r moves as d/dt g_or = X(g_or) c_r(t), and the target rigidly with it (g_tr constant). Every
 motion implements the :class:`tfservo.core.interfaces.Motion` protocol:
@@ -107,7 +107,7 @@ class SegmentsMotion:
         return all(not any(s.c_r or ()) for s in self.script)
 
     def cr_max(self, duration: float = math.inf) -> float:
-        """||c_r||_max over [0, duration] (Proposition IV.1), the Euclidean norm of DESIGN.md: the largest of the
+        """||c_r||_max over [0, duration] (Proposition IV.1), the Euclidean norm of docs/design.rst: the largest of the
         segments starting before ``duration`` (one starting at it never acts on the run, as in :meth:`segments`)."""
         return max([float(np.linalg.norm(s.c_r or (0.0, 0.0, 0.0))) for s in self.script if s.t0 < duration] + [0.0])
 

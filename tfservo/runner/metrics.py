@@ -1,4 +1,4 @@
-"""Run metrics (DESIGN.md) computed from the per-step trajectory, and the ``expect:`` checks."""
+"""Run metrics (docs/formats.rst, metrics.json) computed from the per-step trajectory, and the ``expect:`` checks."""
 
 from __future__ import annotations
 
@@ -367,7 +367,7 @@ def run_metrics(
     calibration: Calibration | None,
     events: list[dict[str, Any]],
 ) -> dict[str, Any]:
-    """metrics.json of a run (DESIGN.md): the trajectory's metrics (:class:`RunningMetrics` accumulated during
+    """metrics.json of a run (docs/formats.rst): the trajectory's metrics (:class:`RunningMetrics` accumulated during
     the run, or :func:`compute` on a whole trajectory), the run's counters, the checks. A run without a single
     step has every trajectory metric null (:data:`TRAJECTORY_KEYS`)."""
     if isinstance(traj, RunningMetrics):
@@ -419,7 +419,7 @@ TRAJECTORY_KEYS: tuple[str, ...] = (
 
 def stopped_metrics(scn: Scenario, *, error: str, interrupted: bool, stage: str, wall_s: float) -> dict[str, Any]:
     """metrics.json of a run that stopped before its loop (``stage``: ``"build"``, e.g. interrupted during the
-    calibration): the DESIGN.md keys, null where the run produced nothing, no checks."""
+    calibration): the docs/formats.rst keys, null where the run produced nothing, no checks."""
     return (
         {"scenario": scn.name, "backend": scn.backend}
         | dict.fromkeys(TRAJECTORY_KEYS)

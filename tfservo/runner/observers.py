@@ -120,7 +120,7 @@ class MetricsObserver(BaseObserver):
         return metrics_mod.est_noise(J, e_s)
 
     def metrics(self, sim: Simulation, *, wall_s: float, error: str | None, interrupted: bool) -> dict[str, Any]:
-        """metrics.json of the run so far (DESIGN.md), with the ``expect:`` checks."""
+        """metrics.json of the run so far (docs/formats.rst), with the ``expect:`` checks."""
         if self.running is None:
             self.on_start(sim)
         self._flush()

@@ -33,7 +33,7 @@ from typing import IO, Any, ClassVar
 
 import numpy as np
 
-#: The files a run writes into its directory (DESIGN.md "Outputs"); a new run into the directory removes them first.
+#: The files a run writes into its directory (docs/formats.rst); a new run into the directory removes them first.
 RUN_FILES: tuple[str, ...] = (
     "scenario.resolved.yaml",
     "run.json",

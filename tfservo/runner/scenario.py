@@ -1,4 +1,4 @@
-"""Scenario files (DESIGN.md): YAML parsed once, at the edge, into a frozen typed object.
+"""Scenario files (docs/design.rst): YAML parsed once, at the edge, into a frozen typed object.
 
 Unknown keys and wrong types are errors; ``ScenarioError`` carries a one-line message naming the field.
 ``--set section.key=value`` overrides are applied to the raw mapping before validation, and a scenario's

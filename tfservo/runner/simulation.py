@@ -1,6 +1,6 @@
 """The one control loop, the same for every backend: :class:`Simulation` knows the loop and nothing else.
 
-At the control rate (DESIGN.md "A suggested shape"): a camera frame when one is due (camera rate) -> estimate
+At the control rate (docs/design.rst, "One run"): a camera frame when one is due (camera rate) -> estimate
 (eq. 14/15) -> control (eqs. 12, 13, 16) -> pan (eq. 23) -> apply, advance. Metrics, progress, files and
 recordings are :class:`tfservo.core.interfaces.Observer` objects that watch it; the run's :class:`Result` carries the
 trajectory, the metrics and the ``expect:`` checks. Build one with :func:`tfservo.build`::
@@ -47,7 +47,7 @@ class RunFailed(RuntimeError):
 
 @dataclass(slots=True)
 class Step:
-    """One control step at time ``t`` [s] (a row of the trajectory; frames as in DESIGN.md)."""
+    """One control step at time ``t`` [s] (a row of the trajectory; frames as in docs/design.rst)."""
 
     i: int  #: step index, t = i dt
     t: float  #: time [s]

@@ -237,7 +237,7 @@ def lyapunov_rho(K: np.ndarray, cr_max: float, omega_max: float) -> float | None
 
 
 def motion_stats(motion: Motion, duration: float) -> tuple[float, float, np.ndarray]:
-    """(||c_r||max [m/s, rad/s mixed as in DESIGN.md], max abs(omega_r) [rad/s], distinct c_r values (m, 3)) over
+    """(||c_r||max [m/s, rad/s mixed as in docs/design.rst], max abs(omega_r) [rad/s], distinct c_r values (m, 3)) over
     [0, duration]: exact for constant segments, sampled (2001 points a segment) for varying ones; at most
     :data:`MAX_CR_VALUES` values are returned, the largest."""
     cr_max = float(motion.cr_max(duration))

@@ -1,6 +1,6 @@
 """The per-step record of a run: one typed column per quantity, stored in one preallocated float array.
 
-Columns (DESIGN.md ``trajectory.csv``; frames as there): ``t`` [s]; ``g_*`` the true tracking error g = g_rm;
+Columns (docs/formats.rst; frames as in docs/design.rst): ``t`` [s]; ``g_*`` the true tracking error g = g_rm;
 ``ghat_*`` its estimate; ``zhat_*`` = g_hat f(alpha)^-1; ``norm_g``, ``norm_zhat``; ``alpha`` [rad] (the transverse
 function's state used at t); ``xi`` pan angle [rad]; ``v1`` [m/s], ``v2`` [rad/s], ``v_xi`` [rad/s] the commands;
 ``s_l, s_m, s_r`` the signal held at t (scenario units); ``om_*`` = g_om, ``or_*`` = g_or (world frame);

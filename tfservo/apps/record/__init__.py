@@ -1,6 +1,6 @@
 """Rerun recording of a run: 3D scene, camera view, top-down plane view, time series, texts and events.
 
-Everything is logged on the ``sim_time`` timeline (seconds, a duration timeline). Frames as in DESIGN.md; the
+Everything is logged on the ``sim_time`` timeline (seconds, a duration timeline). Frames as in docs/design.rst; the
 3D drawing is z up, the planar poses lifted to z = 0. Entity roots, and the module drawing each:
 
 - ``world/...``                    the 3D scene: robot, estimate, reference, target, camera, trails (``scene``)

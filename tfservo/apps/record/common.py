@@ -1,6 +1,6 @@
 """What the drawing parts share: the timeline, the trajectory row layout, the colours and the column helpers.
 
-Frames (DESIGN.md): planar poses g = (x [m], y [m], theta [rad]) in the world frame F_o; the 3-D drawing is
+Frames (docs/design.rst): planar poses g = (x [m], y [m], theta [rad]) in the world frame F_o; the 3-D drawing is
 z up, the planar poses lifted to z = 0. Times are simulation seconds on the ``sim_time`` timeline.
 """
 
@@ -25,7 +25,7 @@ CAMERA_IMAGE = "world/robot/camera/image"
 #: shows them with the image.
 CAMERA_MARGIN_PX = 80.0
 
-#: The trajectory.csv columns (DESIGN.md, defined once in tfservo.runner.trajectory) a row carries; missing ones
+#: The trajectory.csv columns (docs/formats.rst, defined once in tfservo.runner.trajectory) a row carries; missing ones
 #: are NaN.
 ROW_KEYS = COLUMNS
 _K = {k: i for i, k in enumerate(ROW_KEYS)}

@@ -1,6 +1,6 @@
 """The 3-D scene and the top-down plane view of a recording.
 
-Frames as in DESIGN.md. The 3-D drawing (``world``) is right-handed, z up; poses are the planar poses lifted to
+Frames as in docs/design.rst. The 3-D drawing (``world``) is right-handed, z up; poses are the planar poses lifted to
 z = 0 and rotated about z. The plane view draws the floor plane (x, y) [m] seen from above, y up.
 
 Entity layout:

@@ -1,6 +1,6 @@
 """The time series of a recording: scalar lines over ``sim_time`` [s], one entity per line.
 
-Entity layout (the values are trajectory.csv columns, DESIGN.md; poses in the paper's frames). Names, colours
+Entity layout (the values are trajectory.csv columns, docs/formats.rst; poses in the paper's frames). Names, colours
 and dashes of whatever figure.png also draws come from :mod:`tfservo.apps.style`:
 
 - ``timeseries/norm/g``, ``.../zhat``      ||g||, ||zhat|| = sqrt(x^2 + y^2 + theta^2) (se2.norm)
@@ -54,7 +54,7 @@ def _rows_key(key: str) -> _Values:
 
 
 def _s2_metric(rows: StepRows, intr: Intrinsics | None) -> np.ndarray:
-    """s_2 = m in metric units: as recorded for a metric signal, (c_x - u) / f_x for pixels (DESIGN.md)."""
+    """s_2 = m in metric units: as recorded for a metric signal, (c_x - u) / f_x for pixels (docs/design.rst)."""
     m = rows["s_m"]
     return m if intr is None else np.asarray(intr.to_metric(m), dtype=float)
 

@@ -10,7 +10,7 @@ source of truth for the physical robot (masses, wheels, actuators, friction, cam
 and :func:`robot_params` reads the compiled model back into the :class:`RobotParams` the world uses (wheel
 kinematics, odometry, limits): nothing physical comes from Python defaults.
 
-Frames and signs follow DESIGN.md. ``g_om()`` is the simulator's true base pose projected to SE(2) (x, y and
+Frames and signs follow docs/design.rst. ``g_om()`` is the simulator's true base pose projected to SE(2) (x, y and
 yaw of body ``base``, whose origin is the axle midpoint): actuator lag, tyre creep and slip are not hidden.
 The target is the mocap body ``target`` (frame F_t), moved every physics step to g_ot = g_or g_rt.
 

@@ -122,7 +122,7 @@ class PhysicsParams:
 @dataclass(frozen=True)
 class RobotParams:
     """The robot's physical parameters as the simulation uses them: read from the compiled MuJoCo model (the
-    MJCF files with the scenario's :class:`PhysicsParams` applied). SI units; frames as in DESIGN.md."""
+    MJCF files with the scenario's :class:`PhysicsParams` applied). SI units; frames as in docs/design.rst."""
 
     timestep: float
     """Physics step [s] (``model.opt.timestep``)."""
