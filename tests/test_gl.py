@@ -1,6 +1,6 @@
 """Both off-screen GL back-ends render the same detections, and scripts/setup-gl falls back to OSMesa.
 
-MuJoCo binds its GL back-end when it is imported (``MUJOCO_GL``, tfservo/gl.py), so each back-end renders in its
+MuJoCo binds its GL back-end when it is imported (``MUJOCO_GL``, parts/worlds/gl.py), so each back-end renders in its
 own subprocess. EGL is made to fail the way a machine without a working EGL driver does: libglvnd finds no
 vendor library (``__EGL_VENDOR_LIBRARY_FILENAMES`` naming a missing file), so eglGetDisplay has no device.
 """

@@ -428,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", parents=[common], help="run one scenario file")
-    r.add_argument("scenario", help="the scenario file (YAML, schema in tfservo/scenario.py)")
+    r.add_argument("scenario", help="the scenario file (YAML, schema in tfservo/runner/scenario.py, docs/guide.rst)")
     r.add_argument("--out", help="output directory (default runs/NAME)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
     r.add_argument("--check", action="store_true", help="exit 1 when an expect: bound is violated")

@@ -22,7 +22,7 @@ Tolerances (:data:`TOLERANCES`) are per backend:
   mujoco_fig4/fig5 changed between ``MUJOCO_GL=egl`` and ``osmesa``). Another rasteriser (a GPU driver, another
   Mesa) anti-aliases the marker edges differently, which moves a detected centre by up to the detection error's
   own scale (0.1-0.3 px against the exact projection). A signal error e_s moves the eq. (15) estimate by up to
-  est_noise = ||J^-1|| sqrt(3) e_s, a few cm at 0.1 px (tfservo/bounds.py), and the platform's poses and the
+  est_noise = ||J^-1|| sqrt(3) e_s, a few cm at 0.1 px (tfservo/runner/bounds.py), and the platform's poses and the
   norms follow it. So poses and norms compare with ``atol = 0.05`` (m, rad; a sixth of eps_f = 0.3, the drift the
   scenarios' reviewed references allow for the rendering pipeline) and detection errors with ``atol = 0.1`` px;
   the TF state alpha, the velocity commands and the counts, which amplify that noise, are stored, not compared.

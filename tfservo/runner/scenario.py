@@ -423,7 +423,7 @@ class Expect(_Strict):
     final_norm_zhat: BoundLe | None = None  #: ||z_hat|| at the end of the run
     est_error_max: BoundLe | None = None  #: max estimation error ||g g_hat^-1|| over the run
     at_rest: bool | None = None  #: whether the robot ends at rest (its pose within 0.02 of the final over 5 s)
-    rest_excursion: BoundLe | None = None  #: max distance to the final pose over the last 5 s (tfservo/metrics.py)
+    rest_excursion: BoundLe | None = None  #: max distance to the final pose over the last 5 s (runner/metrics.py)
     detection_error_px: DetectionBound | None = None  #: detection error of the rendered camera (px)
     segments_max_norm_g: BoundLe | None = None  #: every motion segment's max ||g|| (after the settle time)
 
@@ -454,8 +454,8 @@ class Scenario(_Strict):
     camera: Camera = Camera()  #: the pan camera
     estimator: Estimator = Estimator()  #: the pose estimator
     controller: Controller = Controller()  #: the platform's feedback
-    physics: PhysicsParams = PhysicsParams()  #: MuJoCo backend only (tfservo/worlds/physics.py)
-    faults: Faults = Faults()  #: injected faults and the lost-target policy (tfservo/faults.py)
+    physics: PhysicsParams = PhysicsParams()  #: MuJoCo backend only (tfservo/parts/worlds/physics.py)
+    faults: Faults = Faults()  #: injected faults and the lost-target policy (tfservo/parts/faults.py)
     recording: Recording = Recording()  #: the optional outputs
     limits: Limits = Limits()  #: run length and output size limits
     expect: Expect = Expect()  #: the checks
