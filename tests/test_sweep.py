@@ -16,7 +16,7 @@ from conftest import ROOT, SCENARIOS
 
 from tfservo import build
 from tfservo.apps import sweep
-from tfservo.apps.sweep import SweepError
+from tfservo.apps.sweep import SweepError, execution
 from tfservo.runner import scenario
 
 SWEEPS = SCENARIOS / "sweeps"
@@ -241,7 +241,7 @@ def test_resume_skips_finished_runs_without_duplicates(tmp_path):
 
 def test_interrupted_sweep_keeps_the_finished_runs(tmp_path, monkeypatch):
     sw = _load(_spec(execution={"batch_size": 1}))
-    real, calls = sweep.run_task, []
+    real, calls = execution.run_task, []
 
     def stop_at_third(payload):
         calls.append(1)
@@ -249,11 +249,11 @@ def test_interrupted_sweep_keeps_the_finished_runs(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(payload)
 
-    monkeypatch.setattr(sweep, "run_task", stop_at_third)
+    monkeypatch.setattr(execution, "run_task", stop_at_third)
     res = sweep.run_sweep(sw, tmp_path, workers=1, plots=False, log=lambda s: None)
     assert res.interrupted and res.table.num_rows == 2
     assert pq.read_table(tmp_path / "results.parquet").num_rows == 2
-    monkeypatch.setattr(sweep, "run_task", real)
+    monkeypatch.setattr(execution, "run_task", real)
     assert sweep.run_sweep(sw, tmp_path, workers=1, plots=False, log=lambda s: None).ran == 4
 
 
@@ -337,7 +337,7 @@ def test_passed_column_counts_not_evaluated_checks_as_not_failed():
     bad = {"name": "c", "status": "fail", "passed": False}
     checks = [[ok, ne], [ok, bad], [ne]]
     rows = {
-        r.run_id: sweep._row(
+        r.run_id: execution._row(
             {"run_id": r.run_id, "index": r.index, "params": r.params, "seed": r.seed, "repetition": r.repetition},
             {"checks": c},
             None,
@@ -366,7 +366,7 @@ def test_ray_executor_gives_the_local_table(tmp_path):
 def test_condition_spans():
     """The x range where a metric's median (not its mean) is strictly below the threshold, merged, midpoints on
     the axis's scale."""
-    from tfservo.apps.sweep_report import condition_spans
+    from tfservo.apps.sweep.report import condition_spans
 
     x = np.array([0.5, 0.5, 1.0, 1.0, 1.0, 2.0, 4.0])
     v = np.array([1.2, 1.0, 0.1, 0.1, 5.0, 0.5, 1.0])  # medians 1.1, 0.1, 0.5, 1.0 (= the threshold: not below)
@@ -381,7 +381,7 @@ def test_condition_spans():
 def test_summary_figure_draws_the_theory(tmp_path):
     """plot.bounds (the a-priori bound per group and epsilon), plot.holds (where eq. 18 holds) and plot.region_mark
     (the starts where condition (19) holds, ringed, and its fraction against ||g(0)||) draw the table's values."""
-    from tfservo.apps.sweep_report import condition_spans, summary_figure
+    from tfservo.apps.sweep.report import condition_spans, summary_figure
 
     data = _spec(
         set={"duration": 4, "recording.figure": False},

@@ -7,15 +7,17 @@ other axes, repetitions and random draws, the band the 25-75 % range and the whi
 the points themselves and the median and 25-75 % of ten bins. Lines are split by the non-numeric axes (e.g.
 ``estimator.kind``). Statistics of a metric leave out the runs that failed (their metrics cover a partial run);
 ``passed`` counts them as not passed. Theory curves (``plot.curves``) are drawn over a ``controller.epsilon`` axis
-(:func:`tfservo.apps.sweep.theory_curve`). A random vector axis adds a panel of its first two components, each run
+(:func:`theory_curve`). A random vector axis adds a panel of its first two components, each run
 coloured by its outcome (a convergence region).
 
-The HTML page is self-contained (the PNG embedded), in the style of :mod:`tfservo.apps.report`.
+The HTML page is self-contained (the PNG embedded), in the style of :mod:`tfservo.apps.report`. The theory drawn
+on the panels (:func:`theory_curve`, :func:`cond19_radius`) is computed here from the sweep's base scenario.
 """
 
 from __future__ import annotations
 
 import base64
+import contextlib
 import html
 import json
 import math
@@ -27,22 +29,61 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import yaml
-from matplotlib.figure import Figure
 
 from tfservo.apps.report import _CSS
+from tfservo.apps.sweep.plan import point_scenario
+from tfservo.apps.sweep.spec import CURVES, GridAxis, RandomAxis, Sweep
+from tfservo.apps.sweep.table import SweepResult
+from tfservo.runner import scenario as scenario_mod
 from tfservo.runner.outputs import atomic_path, write_text_atomic
 
 if TYPE_CHECKING:
     import pyarrow as pa
     from matplotlib.axes import Axes
-
-    from tfservo.apps.sweep import Sweep, SweepResult
+    from matplotlib.figure import Figure
 
 #: At most this many distinct values make an axis a grid in the plots (more: a scatter with a binned median).
 GRID_MAX = 25
 #: Line colours, one per group of the non-numeric axes.
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
 PASSED = "passed"  #: the outcome column plotted in the last row
+
+
+def cond19_radius(sweep: Sweep, params: dict[str, Any]) -> float | None:
+    """:func:`tfservo.runner.theory.cond19_radius` of one point of the sweep (``params``: axis key -> value, the
+    ``robot.initial_error`` irrelevant): the largest ||g(0)|| for which condition (19) holds, from the a-priori
+    analysis of the point's built scenario (the model-free estimator calibrated with the sweep's first seed)."""
+    from tfservo.runner.build import build
+    from tfservo.runner.theory import cond19_radius as radius
+
+    sim = build(point_scenario(sweep, params, sweep.spec.seed), log=lambda s: None)
+    return radius(sim.prior)
+
+
+def theory_curve(sweep: Sweep, name: str, x_key: str, x: np.ndarray) -> np.ndarray | None:
+    """A theory curve (:data:`CURVES`) over ``x``, the values of ``x_key`` (``controller.epsilon`` or
+    ``controller.eta``), the other quantities from the base scenario (eta or epsilon, K, the motion's ||c_r||max
+    over its duration): ``eps_f`` = max ||f|| of :class:`tfservo.TransverseFunction`, ``eps_bar`` = eps_f +
+    ||c_r||max / k (m and rad). None for another axis."""
+    if name not in CURVES or x_key not in ("controller.epsilon", "controller.eta"):
+        return None
+    from tfservo.laws.transverse import NotTransverseError, TransverseFunction
+    from tfservo.parts.control import decay_rate, gain_matrix
+    from tfservo.runner.build import BuildContext, geometry, intrinsics
+    from tfservo.runner.registry import REGISTRY
+
+    scn = scenario_mod.from_dict(sweep.base, base_dir=sweep.base_dir)
+    eps_f = np.full(len(x), np.nan)
+    for i, v in enumerate(np.asarray(x, dtype=float)):
+        eps, eta = (v, scn.controller.eta) if x_key == "controller.epsilon" else (scn.controller.epsilon, v)
+        with contextlib.suppress(NotTransverseError):
+            eps_f[i] = TransverseFunction(float(eps), float(eta)).eps_f
+    if name == "eps_f":
+        return eps_f
+    ctx = BuildContext(scn, np.random.default_rng(0), geometry(scn), intrinsics(scn), log=lambda s: None)
+    spec = scn.target.motion
+    motion = REGISTRY.create("motion", spec.kind, ctx, **getattr(spec, "params", {}))
+    return eps_f + motion.cr_max(scn.duration) / decay_rate(gain_matrix(scn.controller.K))
 
 
 @dataclass
@@ -74,8 +115,6 @@ def _is_vector(col: pa.ChunkedArray) -> bool:
 
 def _x_axes(table: pa.Table, sweep: Sweep) -> tuple[list[_X], list[tuple[str, np.ndarray]], list[str]]:
     """Numeric x axes, vector axes (key, (rows, k)) and the non-numeric axis keys."""
-    from tfservo.apps.sweep import RandomAxis
-
     xs: list[_X] = []
     vectors: list[tuple[str, np.ndarray]] = []
     cats: list[str] = []
@@ -156,7 +195,7 @@ def plot_summary(result: SweepResult, out_png: Path | str, *, dpi: int = 110) ->
 
 def summary_figure(result: SweepResult) -> Figure:
     """The figure of ``summary.png`` (a matplotlib Figure, not drawn to a file)."""
-    from tfservo.apps.sweep import theory_curve
+    from matplotlib.figure import Figure  # on first use: a sweep's workers never draw
 
     table, sweep = result.table, result.sweep
     xs, vectors, cats = _x_axes(table, sweep)
@@ -350,8 +389,6 @@ def _norms(key: str, arr: np.ndarray) -> tuple[np.ndarray, str]:
 def _radii(result: SweepResult, grp: np.ndarray, n: int) -> list[float | None]:
     """``plot.region_radius`` for each of the first ``n`` groups: from the point of the group's first run (its
     axis values but ``robot.initial_error``)."""
-    from tfservo.apps.sweep import cond19_radius
-
     sweep, table = result.sweep, result.table
     out: list[float | None] = []
     for g in range(n):
@@ -453,8 +490,6 @@ def _fmt(v: float) -> str:
 
 def _group_rows(table: pa.Table, sweep: Sweep, limit: int = 300) -> tuple[list[str], list[list[str]]]:
     """One row per combination of the grid axes: runs, failed, passed and each numeric metric's median [IQR]."""
-    from tfservo.apps.sweep import GridAxis
-
     keys = [a.key for a in sweep.spec.axes if isinstance(a, GridAxis)]
     cols = {k: table.column(k).to_pylist() for k in keys}
     errors = table.column("error").to_pylist()
@@ -496,8 +531,6 @@ def _table(head: list[str] | None, rows: list[list[str]]) -> str:
 def write_html(result: SweepResult, png: Path | None, out: Path | str) -> Path:
     """Write ``report.html`` (summary counts, ``summary.png`` embedded, axes, one row per grid point, errors, the
     spec) and return its path."""
-    from tfservo.apps.sweep import GridAxis
-
     out = Path(out)
     e = html.escape
     table, sweep = result.table, result.sweep

@@ -1,0 +1,370 @@
+"""Running a sweep: :func:`run_sweep` expands the spec, resumes from the part files of an earlier call, runs the
+tasks left on a local process pool or on Ray, and writes the outputs; :func:`run_task` is a worker's entry point.
+
+Outputs in DIR: ``results.parquet`` (:mod:`tfservo.apps.sweep.table`), ``summary.png`` and ``report.html``
+(:mod:`tfservo.apps.sweep.report`), ``sweep.json`` (the resolved spec) and ``parts/`` (each finished task's rows,
+written atomically: a sweep restarted with the same spec and DIR skips the finished runs). DIR is held by one sweep
+at a time (the lock of :class:`tfservo.runner.outputs.RunDir`).
+
+A batched task runs through :func:`tfservo.runner.batch.run_batch` (``execution.batch_size`` runs at most); every
+other run is a single ``tfservo.build(...).run()`` inside its worker (a MuJoCo renderer is made there, never
+pickled). A batch that fails as a whole (a build error shared by its members) is rerun run by run, so each run's
+row says its own error.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any, Literal
+
+from tfservo.apps.sweep.plan import Task, digest, expand, pending, plan_tasks, resolve, run_id
+from tfservo.apps.sweep.report import write_report
+from tfservo.apps.sweep.spec import Sweep, SweepError, load_sweep
+from tfservo.apps.sweep.table import SweepResult, build_table, write_table
+from tfservo.runner.outputs import OutputError, RunDir, StopSignals, write_text_atomic
+from tfservo.runner.scenario import Scenario
+from tfservo.runner.simulation import json_default
+
+#: Install hint for the optional Ray executor.
+RAY_HINT = "pip install tfservo[ray]"
+#: Where the runs execute: ``local`` (a process pool) or ``ray`` (Ray tasks)
+Executor = Literal["local", "ray"]
+
+
+class ExecutorUnavailable(SweepError):
+    """The executor asked for cannot run here (Ray not installed, no cluster at the address)."""
+
+
+def _row(
+    run: dict[str, Any], metrics: dict[str, Any] | None, error: str | None, wall_s: float, batched: bool
+) -> dict[str, Any]:
+    """The part row of one run (``run``: its entry in the payload), as :func:`_write_part` stores it."""
+    return {
+        "run_id": run["run_id"],
+        "run_index": run["index"],
+        "seed": run["seed"],
+        "repetition": run["repetition"],
+        "params_json": json.dumps(run["params"], sort_keys=True),
+        "metrics_json": None if metrics is None else json.dumps(metrics, default=json_default),
+        "error": error,
+        "wall_s": float(wall_s),
+        "batched": batched,
+    }
+
+
+def _payload(sweep: Sweep, task: Task) -> dict[str, Any]:
+    """What a worker gets: plain data (the base mapping and each run's parameters); the runs are built there."""
+    return {
+        "base": sweep.base,
+        "base_dir": str(sweep.base_dir),
+        "batched": task.batched,
+        "runs": [
+            {"run_id": r.run_id, "index": r.index, "params": r.params, "seed": r.seed, "repetition": r.repetition}
+            for r in task.runs
+        ],
+    }
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
+
+
+#: What one run gives its row: its metrics (None when it could not be built), its error (None when it completed)
+#: and its wall time [s]
+Outcome = tuple[dict[str, Any] | None, str | None, float]
+
+
+def _single(scn: Scenario) -> Outcome:
+    """One run by itself (the only use of a single run's :class:`tfservo.runner.simulation.Result` here)."""
+    from tfservo.runner.build import BuildError, build
+
+    t0 = time.perf_counter()
+    try:
+        sim = build(scn, log=lambda s: None)
+    except BuildError as e:
+        return None, f"build: {e}", time.perf_counter() - t0
+    res = sim.run()
+    if res.interrupted:  # Ctrl-C in this process: the run is not finished, the task is not either
+        raise KeyboardInterrupt
+    return res.metrics, res.error, float(res.metrics.get("wall_s", time.perf_counter() - t0))
+
+
+def _batched(scns: list[Scenario]) -> list[Outcome] | None:
+    """The runs of one batch group together (the only use of :class:`tfservo.runner.batch.BatchResult` here), the
+    wall time shared evenly; None when the batch fails as a whole (e.g. a BuildError shared by all)."""
+    from tfservo.runner.batch import run_batch
+
+    try:
+        res = run_batch(
+            scns[0], [s.robot.initial_error for s in scns], seeds=[s.seed for s in scns], log=lambda s: None
+        )
+    except Exception:
+        return None
+    wall = res.wall_s / len(scns)
+    return [(res.metrics[k], res.errors[k], wall) for k in range(len(scns))]
+
+
+def run_task(payload: dict[str, Any]) -> list[dict[str, Any]]:
+    """Execute one task (a worker's entry point, for a process pool or a Ray task): build every run's scenario
+    from the payload, run it (batched or single), return one row per run (its metrics as JSON)."""
+    runs = payload["runs"]
+    scns = []
+    for r in runs:
+        scn = resolve(payload["base"], Path(payload["base_dir"]), r["params"], r["seed"])
+        if run_id(scn) != r["run_id"]:
+            raise RuntimeError(f"run {r['run_id']}: the worker resolves another scenario (tfservo versions differ?)")
+        scns.append(scn)
+    together = _batched(scns) if payload["batched"] else None
+    if together is not None:
+        return [_row(r, *outcome, True) for r, outcome in zip(runs, together, strict=True)]
+    rows: list[dict[str, Any]] = []
+    for r, scn in zip(runs, scns, strict=True):  # a failed batch too: the single runs say its error run by run
+        t0 = time.perf_counter()
+        try:
+            outcome = _single(scn)
+        except Exception as e:  # a crash in a part is this run's result, not the sweep's end
+            outcome = None, _first_line(e), time.perf_counter() - t0
+        rows.append(_row(r, *outcome, False))
+    return rows
+
+
+def _init_worker() -> None:
+    """Pool workers leave Ctrl-C to the driver (which cancels the pool); a run must not end as 'interrupted'."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _local(payloads: list[dict[str, Any]], workers: int, done: Callable[[list[dict[str, Any]]], None]) -> None:
+    """Run the payloads in this process (``workers`` = 1) or on a spawned process pool; ``done`` gets each task's
+    rows as it finishes."""
+    if workers <= 1 or len(payloads) <= 1:
+        for p in payloads:
+            done(run_task(p))
+        return
+    import multiprocessing
+
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(payloads)),
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker,
+    )
+    pending: set[Future[list[dict[str, Any]]]] = {pool.submit(run_task, p) for p in payloads}
+    try:
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                done(f.result())
+    except BaseException:
+        for f in pending:
+            f.cancel()
+        for proc in list(getattr(pool, "_processes", {}).values()):  # running tasks: stop them now, not at the end
+            proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _ray(
+    payloads: list[dict[str, Any]], workers: int, address: str | None, done: Callable[[list[dict[str, Any]]], None]
+) -> None:
+    """Run the payloads as Ray tasks on the cluster at ``address``, or on a local Ray of ``workers`` CPUs started
+    (and shut down) here; ``done`` gets each task's rows as it finishes."""
+    try:
+        import ray
+    except ImportError:
+        raise ExecutorUnavailable(f"--executor ray needs Ray, which is not installed: {RAY_HINT}") from None
+    import logging
+
+    started = False
+    if not ray.is_initialized():
+        try:
+            if address:
+                ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            raise ExecutorUnavailable(f"--executor ray: cannot start or reach Ray ({_first_line(e)})") from None
+        started = True
+    remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+    refs = [remote.remote(p) for p in payloads]
+    try:
+        while refs:
+            ready, refs = ray.wait(refs, num_returns=1)
+            for ref in ready:
+                done(ray.get(ref))
+    except BaseException:
+        for ref in refs:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _read_parts(parts: Path, log: Callable[[str], None]) -> dict[str, dict[str, Any]]:
+    """run_id -> part row of every finished run in ``parts`` (first file in name order wins)."""
+    import pyarrow.parquet as pq
+
+    rows: dict[str, dict[str, Any]] = {}
+    for p in sorted(parts.glob("*.parquet")):
+        try:
+            table = pq.read_table(p)
+        except Exception as e:  # a part is renamed into place whole; anything else is not ours
+            log(f"warning: {p.name} unreadable ({_first_line(e)}), ignored")
+            continue
+        for row in table.to_pylist():
+            rows.setdefault(row["run_id"], row)
+    return rows
+
+
+def _write_part(parts: Path, task_id: str, rows: list[dict[str, Any]]) -> None:
+    """``parts/<task_id>.parquet``: a finished task's rows (:func:`_row`), written whole and renamed into place."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    schema = pa.schema(
+        [
+            ("run_id", pa.string()),
+            ("run_index", pa.int64()),
+            ("seed", pa.int64()),
+            ("repetition", pa.int64()),
+            ("params_json", pa.string()),
+            ("metrics_json", pa.string()),
+            ("error", pa.string()),
+            ("wall_s", pa.float64()),
+            ("batched", pa.bool_()),
+        ]
+    )
+    tmp = parts / f".{task_id}.parquet.tmp"  # not *.parquet: the part reader never takes it for a finished part
+    tmp.unlink(missing_ok=True)  # a leftover (or planted) file or link is removed, not written through
+    pq.write_table(pa.Table.from_pylist(rows, schema=schema), tmp, compression="zstd")
+    os.replace(tmp, parts / f"{task_id}.parquet")
+
+
+def run_sweep(
+    spec: Sweep | Path | str,
+    out_dir: Path | str,
+    *,
+    executor: Executor = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    ci: bool = False,
+    batched: bool = True,
+    max_runs: int | None = None,
+    progress: bool | None = None,
+    plots: bool = True,
+    log: Callable[[str], None] = print,
+) -> SweepResult:
+    """Run a sweep (a :class:`Sweep` or a sweep file, ``ci``: in its CI form) into ``out_dir``, resuming there.
+
+    ``executor``: ``local`` (a process pool of ``workers``, default ``os.cpu_count()``; 1 runs in this process) or
+    ``ray`` (the cluster at ``address``, else a local Ray of ``workers`` CPUs for the sweep). ``batched=False``
+    runs every run singly (the same table to 1e-12, except where the loop amplifies rounding: at eps = 0.05 and
+    30 Hz the two paths part after ~30 s). ``max_runs``: stop after the tasks that hold that many runs
+    (then resume). ``progress``: a tqdm bar (default: when stderr is a terminal). ``plots``: write summary.png and
+    report.html. Ctrl-C stops the sweep with the finished runs in results.parquet (``interrupted``).
+    Raises :class:`SweepError` (bad spec, folder in use) and :class:`ExecutorUnavailable`.
+    """
+    t0 = time.perf_counter()
+    sweep = spec if isinstance(spec, Sweep) else load_sweep(spec, ci=ci)
+    if executor not in ("local", "ray"):
+        raise SweepError(f"executor: {executor!r} is not local or ray")
+    workers = workers if workers is not None else (os.cpu_count() or 1)
+    if workers < 1:
+        raise SweepError(f"workers: must be >= 1 (got {workers})")
+    if executor == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ExecutorUnavailable(f"--executor ray needs Ray, which is not installed: {RAY_HINT}") from None
+    runs = expand(sweep)
+    duplicates = sweep.spec.n_points * sweep.spec.repetitions - len(runs)
+    out = Path(out_dir)
+    try:  # one sweep at a time in out (two would race on its parts): the lock of a run directory
+        held = RunDir(out, files=()).open()  # files=(): a resumed sweep keeps what is there
+    except OutputError as e:
+        raise SweepError(str(e)) from None
+    with held:
+        parts = out / "parts"
+        parts.mkdir(exist_ok=True)
+        for tmp in parts.glob(".*.tmp"):  # a part being written when a sweep was killed
+            tmp.unlink(missing_ok=True)
+        rows = _read_parts(parts, log)
+        ids = {r.run_id for r in runs}
+        skipped = sum(rid in ids for rid in rows)
+        tasks = pending(plan_tasks(sweep, runs, batched=batched), rows, max_runs)
+        manifest = {
+            "spec": sweep.spec.model_dump(mode="json"),
+            "source": sweep.source,
+            "ci": sweep.ci,
+            "runs": len(runs),
+            "tfservo": _version(),
+        }
+        write_text_atomic(out / "sweep.json", json.dumps(manifest, indent=2, allow_nan=False) + "\n")
+        n_todo = sum(len(t.runs) for t in tasks)
+        log(
+            f"tfservo: sweep {sweep.spec.name}: {len(runs)} runs"
+            + (f" ({skipped} finished before)" if skipped else "")
+            + f", {n_todo} to run in {len(tasks)} tasks on {executor} ({workers} worker{'s' * (workers > 1)})"
+        )
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=n_todo,
+            unit="run",
+            disable=not (sys.stderr.isatty() if progress is None else progress),
+            dynamic_ncols=True,
+            smoothing=0.05,
+            file=sys.stderr,
+        )
+        ran = 0
+
+        def done(task_rows: list[dict[str, Any]]) -> None:
+            nonlocal ran
+            tid = digest(["rows", [r["run_id"] for r in task_rows]])
+            _write_part(parts, tid, task_rows)
+            for r in task_rows:
+                rows.setdefault(r["run_id"], r)
+            ran += len(task_rows)
+            bar.update(len(task_rows))
+
+        payloads = [_payload(sweep, t) for t in tasks]
+        interrupted = False
+        try:
+            # SIGINT, SIGTERM and SIGHUP (what `timeout` and CI cancellation send) stop the sweep as Ctrl-C does:
+            # the running tasks are stopped, the finished runs tabulated; a rerun resumes (tfservo.runner.outputs)
+            with StopSignals() as own, (StopSignals.current() or own).raising():
+                if executor == "ray":
+                    _ray(payloads, workers, address, done)
+                else:
+                    _local(payloads, workers, done)
+        except KeyboardInterrupt:  # also tfservo.runner.outputs.Interrupted, a signal
+            interrupted = True
+        except BaseException:  # a worker died: the finished runs are still tabulated, then the error goes on
+            write_table(build_table(sweep, runs, rows)[0], out / "results.parquet")
+            raise
+        finally:
+            bar.close()
+        table, missing = build_table(sweep, runs, rows)
+        write_table(table, out / "results.parquet")
+        result = SweepResult(
+            sweep, out, table, len(runs), ran, skipped, duplicates, time.perf_counter() - t0, interrupted, missing
+        )
+        if plots and table.num_rows:
+            write_report(result)
+        result.wall_s = time.perf_counter() - t0
+    return result
+
+
+def _version() -> str:
+    from tfservo import __version__
+
+    return __version__
