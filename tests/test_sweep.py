@@ -328,6 +328,18 @@ def test_outputs_replace_planted_symlinks_never_follow_them(tmp_path):
     assert not [p.name for p in out.iterdir() if ".tmp" in p.name]
 
 
+def test_a_folder_another_sweep_holds_is_refused(tmp_path):
+    """One sweep at a time per output folder, with the lock of a run directory (tfservo.runner.outputs.RunDir):
+    a second is refused with a SweepError before it writes anything; once the folder is free it runs."""
+    from tfservo.runner.outputs import RunDir
+
+    sw = _load(_spec(axes=[{"key": "estimator.kind", "values": ["true"]}], metrics=["final_norm_zhat"]))
+    with RunDir(tmp_path, files=()), pytest.raises(SweepError, match="another run is writing there"):
+        sweep.run_sweep(sw, tmp_path, workers=1, plots=False, log=lambda s: None)
+    assert not (tmp_path / "parts").exists() and not (tmp_path / "sweep.json").exists()
+    assert sweep.run_sweep(sw, tmp_path, workers=1, plots=False, log=lambda s: None).complete
+
+
 def test_passed_column_counts_not_evaluated_checks_as_not_failed():
     """A run whose only failing-looking check could not be evaluated is a passed row, as in `tfservo check`."""
     spec = _load(_spec(axes=[{"key": "estimator.kind", "values": ["true", "model_free", "model_based"]}]))
