@@ -18,6 +18,7 @@ import json
 import os
 import sys
 import time
+import typing
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -172,16 +173,23 @@ def _local(payloads: list[dict[str, Any]], workers: int, done: Callable[[list[di
     pool.shutdown(wait=True)
 
 
+def _import_ray() -> Any:
+    """The ``ray`` module; :class:`ExecutorUnavailable` (with :data:`RAY_HINT`) when it cannot be imported."""
+    try:
+        import ray
+    except ImportError:
+        raise ExecutorUnavailable(f"--executor ray needs Ray, which is not installed: {RAY_HINT}") from None
+    return ray
+
+
 def _ray(
     payloads: list[dict[str, Any]], workers: int, address: str | None, done: Callable[[list[dict[str, Any]]], None]
 ) -> None:
     """Run the payloads as Ray tasks on the cluster at ``address``, or on a local Ray of ``workers`` CPUs started
     (and shut down) here; ``done`` gets each task's rows as it finishes."""
-    try:
-        import ray
-    except ImportError:
-        raise ExecutorUnavailable(f"--executor ray needs Ray, which is not installed: {RAY_HINT}") from None
     import logging
+
+    ray = _import_ray()
 
     started = False
     if not ray.is_initialized():
@@ -275,16 +283,13 @@ def run_sweep(
     """
     t0 = time.perf_counter()
     sweep = spec if isinstance(spec, Sweep) else load_sweep(spec, ci=ci)
-    if executor not in ("local", "ray"):
+    if executor not in typing.get_args(Executor):
         raise SweepError(f"executor: {executor!r} is not local or ray")
     workers = workers if workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise SweepError(f"workers: must be >= 1 (got {workers})")
     if executor == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise ExecutorUnavailable(f"--executor ray needs Ray, which is not installed: {RAY_HINT}") from None
+        _import_ray()  # before anything is written: a missing Ray is bad input
     runs = expand(sweep)
     duplicates = sweep.spec.n_points * sweep.spec.repetitions - len(runs)
     out = Path(out_dir)

@@ -15,7 +15,7 @@ import copy
 import hashlib
 import itertools
 import json
-from collections.abc import Sequence
+from collections.abc import Container, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,7 +44,7 @@ class Run:
 
 
 def digest(obj: Any) -> str:
-    """16 hex digits of the SHA-256 of ``obj``'s canonical JSON (run ids, task ids, part file names)."""
+    """16 hex digits of the SHA-256 of ``obj``'s canonical JSON (run ids, batch groups, part file names)."""
     return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 
@@ -160,7 +160,7 @@ def plan_tasks(sweep: Sweep, runs: Sequence[Run], *, batched: bool = True) -> li
     return tasks
 
 
-def pending(tasks: Sequence[Task], finished: set[str] | dict[str, Any], max_runs: int | None = None) -> list[Task]:
+def pending(tasks: Sequence[Task], finished: Container[str], max_runs: int | None = None) -> list[Task]:
     """The tasks of the whole spec less their ``finished`` runs (run ids), so a resumed sweep runs the same
     batches; with ``max_runs``, only the first tasks that hold that many runs (whole tasks)."""
     left: list[Task] = []
