@@ -28,6 +28,7 @@ from tfservo.apps.sweep.plan import Task, digest, expand, pending, plan_tasks, r
 from tfservo.apps.sweep.report import write_report
 from tfservo.apps.sweep.spec import Sweep, SweepError, load_sweep
 from tfservo.apps.sweep.table import SweepResult, build_table, write_table
+from tfservo.core.version import __version__
 from tfservo.runner.outputs import OutputError, RunDir, StopSignals, write_text_atomic
 from tfservo.runner.scenario import Scenario
 from tfservo.runner.simulation import json_default
@@ -311,7 +312,7 @@ def run_sweep(
             "source": sweep.source,
             "ci": sweep.ci,
             "runs": len(runs),
-            "tfservo": _version(),
+            "tfservo": __version__,
         }
         write_text_atomic(out / "sweep.json", json.dumps(manifest, indent=2, allow_nan=False) + "\n")
         n_todo = sum(len(t.runs) for t in tasks)
@@ -367,9 +368,3 @@ def run_sweep(
             write_report(result)
         result.wall_s = time.perf_counter() - t0
     return result
-
-
-def _version() -> str:
-    from tfservo import __version__
-
-    return __version__
