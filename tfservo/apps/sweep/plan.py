@@ -133,7 +133,7 @@ class Task:
 
 
 def plan_tasks(sweep: Sweep, runs: Sequence[Run], *, batched: bool = True) -> list[Task]:
-    """Group ``runs`` into tasks: batch groups cut into ``execution.batch_size`` pieces (capped by BATCH_BYTES),
+    """Group ``runs`` into tasks: batch groups cut into ``execution.batch_size`` pieces (capped by :data:`BATCH_BYTES`),
     the rest in ``execution.chunk_size`` pieces. Depends on the spec only (never on workers)."""
     ex = sweep.spec.execution
     groups: dict[str, list[Run]] = {}

@@ -288,7 +288,8 @@ class PlotSpec(_Strict):
 class ExecutionSpec(_Strict):
     """``execution:``: how runs are grouped into tasks (part of the spec, so results never depend on workers)."""
 
-    #: batched kinematic runs per task at most (also capped so a batch's trajectory stays under BATCH_BYTES)
+    #: batched kinematic runs per task at most (also capped so a batch's trajectory stays under
+    #: :data:`~tfservo.apps.sweep.plan.BATCH_BYTES`)
     batch_size: Annotated[int, Field(ge=1)] = 128
     #: single runs per task; default 1 for a non-kinematic backend (MuJoCo), 4 otherwise
     chunk_size: Annotated[int, Field(ge=1)] | None = None
