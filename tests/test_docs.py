@@ -259,3 +259,13 @@ def test_sphinx_build_has_no_warnings(tmp_path: Path) -> None:
     ]
     proc = subprocess.run(cmd, cwd=ROOT, env=dict(os.environ), capture_output=True, text=True, timeout=150)
     assert proc.returncode == 0, f"sphinx -W failed (exit {proc.returncode}):\n{proc.stderr[-8000:]}"
+
+
+def test_the_wheel_lists_every_subpackage() -> None:
+    """pyproject.toml names the packages one by one (models/ is mapped to tfservo.models): a subpackage missing
+    there is missing from the wheel, and an installed tfservo fails to import it."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    on_disk = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "tfservo").rglob("__init__.py")}
+    assert on_disk | {"tfservo.models"} == listed

@@ -65,10 +65,6 @@ class Expression:
         """Value of the expression with the names bound by ``env`` (KeyError for a missing name)."""
         return _eval(self.tree.body, env)
 
-    def free_names(self) -> set[str]:
-        """The names the expression actually uses (a subset of ``names``, constants excluded)."""
-        return {n.id for n in ast.walk(self.tree) if isinstance(n, ast.Name) and n.id in self.names}
-
 
 def parse(text: str, names: Iterable[str], *, allow_pow: bool = True, functions: bool = True) -> Expression:
     """Parse ``text`` into an :class:`Expression` over ``names``; ``ValueError`` names the offending part."""
