@@ -7,15 +7,18 @@ pixel column. ``LowPass`` is the first-order filter of section VI.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol, cast, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 
 from tfservo.core.interfaces import World
 from tfservo.laws import kernels, sensor
+from tfservo.parts import lanes
 
 if TYPE_CHECKING:
     from tfservo.parts.vision import MarkerTracker
@@ -94,45 +97,82 @@ class ProjectionCamera(_Camera):
             float(i.fx), float(i.width), float(i.height), float(self.marker_radius), float(self.min_area_px),
             float(self.border_px),
         )  # fmt: skip
+        self._o: kernels.Ops = kernels.SCALAR
+        self._noise = lanes.RngLanes([self.rng], None)
 
     def measure(self, world: World) -> Measurement:
         """The exact projection s = Y/X from the world's true g_ts (phi, section V), u = c_x - f_x s, Gaussian
         pixel noise on u; NaN pixels where a point is not detectable (behind the camera, its image not wholly
         inside the image, or smaller than the detector accepts)."""
-        x, y, th = world.g_ts().tolist()
+        f = self.lane_frame(world)
+        cy, u, ok = self._cy, f.u, f.valid
+        px_true = np.array([[u_t, cy] for u_t in f.true_u or ()])
+        px = np.array([[u[0], f.v[0]], [u[1], f.v[1]], [u[2], f.v[2]]])
+        return Measurement(np.array(f.s), np.array(ok), px, None, px_true)
+
+    # ------------------------------------------------------------------------------ lanes (tfservo.parts.lanes)
+    @classmethod
+    def batched(cls, parts: Sequence[ProjectionCamera], index: np.ndarray) -> ProjectionCamera:
+        """The cameras ``parts[index[k]]`` on N lanes: one geometry and image, each lane's noise from its
+        member's generator (the stream its calibration left)."""
+        c0 = parts[0]
+        out = dataclasses.replace(c0)
+        out._o = kernels.VECTOR
+        out._noise = lanes.RngLanes([p.rng for p in parts], index)
+        return out
+
+    def lane_frame(self, world: World) -> lanes.Frame:
+        """One frame on lanes: the exact column u = c_x - f_x Y/X of each point from the true g_ts, the
+        detector's test (:func:`tfservo.laws.kernels.marker_detected`), Gaussian noise on u; NaN where not
+        detected."""
+        o = self._o
         fx, cx, cy = self._fx, self._cx, self._cy
-        o, lim = kernels.SCALAR, self._limits
+        lim = self._limits
         u_true, ok = [], []
-        for X, Y in kernels.points_in_camera(o, (x, y, th), self._points):
-            u_true.append(cx - fx * (Y / X if X != 0.0 else math.copysign(math.inf, Y)))
-            ok.append(bool(kernels.marker_detected(o, X, Y, *lim)))
+        for X, Y in kernels.points_in_camera(o, lanes.g_ts_of(world), self._points):
+            if o is kernels.SCALAR:  # floats divide by zero with an error, arrays with inf
+                u_true.append(cx - fx * (Y / X if X != 0.0 else math.copysign(math.inf, Y)))
+            else:
+                u_true.append(cx - fx * (Y / X))
+            ok.append(kernels.marker_detected(o, X, Y, *lim))
         u = u_true
         if self.noise_px > 0:
-            n = self.rng.normal(0.0, self.noise_px, 3).tolist()
+            n = self._noise.normal(self.noise_px)
             u = [u_true[0] + n[0], u_true[1] + n[1], u_true[2] + n[2]]
         nan = math.nan
-        u = [u[0] if ok[0] else nan, u[1] if ok[1] else nan, u[2] if ok[2] else nan]
-        valid = np.array(ok)
-        px_true = np.array([[u_true[0], cy], [u_true[1], cy], [u_true[2], cy]])
-        px = np.array([[u[0], cy if ok[0] else nan], [u[1], cy if ok[1] else nan], [u[2], cy if ok[2] else nan]])
-        s = np.array(u if self.units == "pixels" else [(cx - u[0]) / fx, (cx - u[1]) / fx, (cx - u[2]) / fx])
-        return Measurement(s, valid, px, None, px_true)
+        u = [o.where(ok[0], u[0], nan), o.where(ok[1], u[1], nan), o.where(ok[2], u[2], nan)]
+        v = [o.where(ok[0], cy, nan), o.where(ok[1], cy, nan), o.where(ok[2], cy, nan)]
+        if o is kernels.SCALAR:
+            ok = [bool(x) for x in ok]
+        return lanes.Frame(lanes.to_units(o, u, self.units, cx, fx), u, v, ok, u_true)
 
 
 @dataclass
 class LowPass:
-    """First-order low-pass y' = (x - y) / tau, tau = 1 / (2 pi f_c), discretised exactly for a held input."""
+    """First-order low-pass y' = (x - y) / tau, tau = 1 / (2 pi f_c), discretised exactly for a held input
+    (section VI). :meth:`__call__` filters one signal (3,); :meth:`lanes` the signal of every lane, the loop's."""
 
     cutoff_hz: float  #: cut-off frequency f_c [Hz]
     state: np.ndarray | None = None  #: the filtered signal y (None before the first sample)
+
+    def gain(self, dt: kernels.Num) -> kernels.Num:
+        """a = 1 - exp(-2 pi f_c dt): y <- y + a (x - y) after dt [s] of held input."""
+        return 1.0 - np.exp(-2.0 * np.pi * self.cutoff_hz * dt)
 
     def __call__(self, x: np.ndarray, dt: float) -> np.ndarray:
         if self.state is None:
             self.state = np.array(x, dtype=float)
         else:
-            a = 1.0 - np.exp(-2.0 * np.pi * self.cutoff_hz * dt)
-            self.state = self.state + a * (np.asarray(x, dtype=float) - self.state)
+            self.state = self.state + self.gain(dt) * (np.asarray(x, dtype=float) - self.state)
         return self.state.copy()
+
+    def lanes(
+        self, o: kernels.Ops, x: Sequence[kernels.Num], dt: kernels.Num, take: Any, first: Any, y: Sequence[kernels.Num]
+    ) -> list[kernels.Num]:
+        """The filtered signal (3 lanes) where ``take`` (a new sample x after dt), starting at x where ``first``;
+        elsewhere the previous output ``y``."""
+        a = self.gain(dt)
+        return [o.where(take, o.where(first, x[j], y[j] + a * (x[j] - y[j])), y[j]) for j in range(3)]
 
 
 @runtime_checkable

@@ -7,9 +7,9 @@ Both are plain objects implementing :class:`tfservo.core.interfaces.Controller` 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -102,21 +102,46 @@ class TFController:
 
     def __post_init__(self) -> None:
         self._K = tuple(float(k) for k in np.asarray(self.K, dtype=float).ravel())
+        self._o = kernels.SCALAR
+
+    def _command(self, g: kernels.GLike, ff: kernels.GLike | None) -> tuple[kernels.Num, ...]:
+        """(v1, v2, alpha_dot) of eqs. (12), (13), (16) for the current alpha, saturated (one factor), z_hat, and
+        the factor (< 1: saturated), on lanes."""
+        o, sat = self._o, self.saturation
+        v1, v2, alpha_dot, z = kernels.tf_command(o, self.tf.epsilon, self.tf.eta, self._K, self.alpha, g, ff)
+        scale = kernels.saturation_scale(o, v1, v2, sat.v1_max, sat.v2_max, sat.wheel_speed_max, sat.half_track)
+        return scale * v1, scale * v2, scale * alpha_dot, z, scale
 
     def command(self, g_hat: np.ndarray, c_r: np.ndarray | None = None) -> ControlOutput:
         """The control for the current alpha; does not advance alpha (:func:`tfservo.laws.kernels.tf_command`)."""
-        o, sat = kernels.SCALAR, self.saturation
         g = (float(g_hat[0]), float(g_hat[1]), float(g_hat[2]))
         ff = None if c_r is None else (float(c_r[0]), float(c_r[1]), float(c_r[2]))
-        v1, v2, alpha_dot, z = kernels.tf_command(o, self.tf.epsilon, self.tf.eta, self._K, self.alpha, g, ff)
-        scale = kernels.saturation_scale(o, v1, v2, sat.v1_max, sat.v2_max, sat.wheel_speed_max, sat.half_track)
-        return ControlOutput(scale * v1, scale * v2, scale * alpha_dot, np.array(z), self.alpha, scale < 1.0)
+        v1, v2, alpha_dot, z, scale = self._command(g, ff)
+        return ControlOutput(v1, v2, alpha_dot, np.array(z), self.alpha, scale < 1.0)
 
     def step(self, g_hat: np.ndarray, dt: float, c_r: np.ndarray | None = None) -> ControlOutput:
         """Compute the control, then integrate alpha over dt [s] (held alpha_dot)."""
         out = self.command(g_hat, c_r)
         self.alpha = kernels.wrap(kernels.SCALAR, self.alpha + out.alpha_dot * dt)
         return out
+
+    # ------------------------------------------------------------------------------ lanes (tfservo.parts.lanes)
+    @classmethod
+    def batched(cls, parts: Sequence[TFController], index: np.ndarray) -> TFController:
+        """N lanes of one law (the same gains and limits), alpha per lane."""
+        p = parts[0]
+        out = cls(p.tf, p.K, 0.0, p.saturation)
+        out._o = kernels.VECTOR
+        out.alpha = np.array([q.alpha for q in parts], dtype=float)[index]  # type: ignore[assignment]
+        return out
+
+    def lane_step(self, g_hat: kernels.GLike, c_r: kernels.GLike | None, dt: float, run: Any) -> tuple[Any, ...]:
+        """(v1, v2, z_hat, alpha, saturated) on lanes; alpha integrated over dt [s] where ``run``."""
+        o, alpha = self._o, self.alpha
+        v1, v2, alpha_dot, z, scale = self._command(g_hat, c_r)
+        new = kernels.wrap(o, alpha + alpha_dot * dt)
+        self.alpha = o.where(run, new, alpha)
+        return v1, v2, z, alpha, scale < 1.0
 
     def theory(self) -> Mapping[str, float]:
         """eps_f (Proposition III.1), sigma_min of C_bar (transversality margin) and k = min(-Re eig K)."""
@@ -138,9 +163,21 @@ class PanTracker:
 
     def step(self, s: np.ndarray, xi: float, v2: float) -> float:
         """v_xi [rad/s] from the signal s (its middle component m, scenario units) and the platform yaw rate v2."""
+        return float(self.lane_step((float(s[0]), float(s[1]), float(s[2])), xi, v2))
+
+    @classmethod
+    def batched(cls, parts: Sequence[PanTracker], index: np.ndarray) -> PanTracker:
+        """N lanes, k_s and s_m* per lane (an ``auto`` gain comes from each member's calibration)."""
+        p = parts[0]
+        k_s = np.array([q.k_s for q in parts], dtype=float)[index]
+        s_m = np.array([q.s_m_star for q in parts], dtype=float)[index]
+        return cls(p.mode, k_s, s_m, p.xi_star)  # type: ignore[arg-type]
+
+    def lane_step(self, s: kernels.GLike, xi: kernels.Num, v2: kernels.Num) -> kernels.Num:
+        """Eq. (23) on lanes: v_xi = k_s (m - m*) - v2 (``track``), 0 (``fixed``)."""
         if self.mode == "fixed":
             return 0.0
-        return self.k_s * (float(s[1]) - self.s_m_star) - v2
+        return self.k_s * (s[1] - self.s_m_star) - v2
 
 
 def make_tf(ctx: BuildContext) -> TFController:

@@ -11,16 +11,20 @@ The first two see only the signal s and the pan angle xi (:class:`tfservo.core.i
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from tfservo.laws import kernels, sensor
+from tfservo.parts import lanes
 from tfservo.parts.calibration import DETECTION_PX, Calibration, EstimationError, calibrate, design, model_jacobian
 
 if TYPE_CHECKING:
     from tfservo.runner.build import BuildContext
+
+VEC = kernels.VECTOR
 
 __all__ = [
     "EstimationError",
@@ -40,6 +44,11 @@ class TrueEstimator:
         """g_hat = g (a copy)."""
         return np.array(g, dtype=float)
 
+    @classmethod
+    def batched(cls, parts: Sequence[TrueEstimator], index: np.ndarray) -> TrueEstimator:
+        """The oracle on N lanes (the loop hands each lane its true g)."""
+        return cls()
+
 
 @dataclass
 class ModelFreeEstimator:
@@ -54,12 +63,34 @@ class ModelFreeEstimator:
         cal = self.calibration
         s0, s1, s2 = cal.s_star.tolist()
         j0, j1, j2 = cal.J_s_xi.tolist()
-        self._k = (tuple(self._J_inv.ravel().tolist()), (s0, s1, s2), (j0, j1, j2), float(cal.xi_star))
+        self._k: tuple[Any, Any, Any, Any] = (
+            tuple(self._J_inv.ravel().tolist()), (s0, s1, s2), (j0, j1, j2), float(cal.xi_star)
+        )  # fmt: skip
+        self._o = kernels.SCALAR
 
     def estimate(self, s: np.ndarray, xi: float) -> np.ndarray:
         """Eq. (15): g_hat of g = g_rm (m, m, rad) from s in the calibration's units and xi [rad]."""
         J_inv, s_star, J_xi, xi_star = self._k
         return np.array(kernels.model_free(kernels.SCALAR, J_inv, s_star, J_xi, xi_star, (s[0], s[1], s[2]), xi))
+
+    @classmethod
+    def batched(cls, parts: Sequence[ModelFreeEstimator], index: np.ndarray) -> ModelFreeEstimator:
+        """Each lane with its member's calibration (the members of one seed share theirs)."""
+        out = cls.__new__(cls)
+        out.calibration, out._J_inv = parts[0].calibration, parts[0]._J_inv
+        out._o = kernels.VECTOR
+
+        def per_lane(part: int, n: int) -> tuple[Any, ...]:
+            return tuple(lanes.lanes_of(VEC, [p._k[part][j] for p in parts], index) for j in range(n))
+
+        xi_star = lanes.lanes_of(VEC, [p._k[3] for p in parts], index)
+        out._k = (per_lane(0, 9), per_lane(1, 3), per_lane(2, 3), xi_star)
+        return out
+
+    def lane_estimate(self, s: kernels.GLike, xi: kernels.Num, active: Any) -> tuple[kernels.G, Any]:
+        """Eq. (15) on lanes; it cannot fail (ok everywhere)."""
+        J_inv, s_star, J_xi, xi_star = self._k
+        return kernels.model_free(self._o, J_inv, s_star, J_xi, xi_star, s, xi), True
 
 
 @dataclass
@@ -76,6 +107,8 @@ class ModelBasedEstimator:
 
     def __post_init__(self) -> None:
         self._model = kernels.SensorModel.of(self.model)
+        self._o = kernels.SCALAR
+        self.failure = "pose estimation failed (eq. 14 inversion did not converge)"  #: a failed solve's message
 
     def invert(self, s_metric: np.ndarray, xi: float, g0: np.ndarray) -> tuple[np.ndarray, bool]:
         """Solve phi_s(g, xi) = s_metric (Y/X) for g = g_rm (m, m, rad) from g0, xi [rad]; (g, converged).
@@ -96,9 +129,37 @@ class ModelBasedEstimator:
         s_metric = self.intr.to_metric(s) if self.units == "pixels" else np.asarray(s, dtype=float)
         g, ok = self.invert(s_metric, xi, self.g_prev)
         if not ok:
-            raise EstimationError("pose estimation failed (eq. 14 inversion did not converge)")
+            raise EstimationError(self.failure)
         self.g_prev = g
         return g
+
+    @classmethod
+    def batched(cls, parts: Sequence[ModelBasedEstimator], index: np.ndarray) -> ModelBasedEstimator:
+        """N lanes of the same model, each warm-started from its own last estimate."""
+        p = parts[0]
+        out = cls(p.model, p.intr, p.units, p.max_iter, p.tol)
+        out._o = kernels.VECTOR
+        out.g_prev = np.array([q.g_prev for q in parts], dtype=float)[index].T.copy()  # (3, N)
+        return out
+
+    def lane_estimate(self, s: kernels.GLike, xi: kernels.Num, active: Any) -> tuple[kernels.G, Any]:
+        """Eq. (14) on lanes from each lane's last estimate; where a solve fails (or ``active`` is false) the lane
+        keeps its last estimate and is not ok."""
+        o = self._o
+        if self.units == "pixels":
+            cx, fx = float(self.intr.cx), float(self.intr.fx)
+            s = [(cx - s_j) / fx for s_j in s]
+        g0 = self.g_prev
+        if o is kernels.SCALAR:
+            g, ok = self.invert(np.array(s), xi, g0)
+            if ok:
+                self.g_prev = g
+            return tuple(g.tolist()), ok
+        g_prev = (g0[0], g0[1], g0[2])
+        g_new, ok = kernels.model_based(o, self._model, s, xi, g_prev, self.max_iter, self.tol, active)
+        g = lanes.select(o, ok, g_new, g_prev)
+        self.g_prev = np.array(g)
+        return g, ok
 
 
 def model_geometry(ctx: BuildContext) -> tuple[sensor.Geometry, sensor.Intrinsics]:

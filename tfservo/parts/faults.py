@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -37,7 +38,9 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from tfservo.core import interfaces
 from tfservo.core.interfaces import World
-from tfservo.parts.camera import Measurement, to_units
+from tfservo.laws import kernels
+from tfservo.parts import lanes
+from tfservo.parts.camera import Measurement
 
 if TYPE_CHECKING:
     from tfservo.laws.sensor import Intrinsics
@@ -80,16 +83,15 @@ class Occluder(_Strict):
                 raise ValueError(f"faults.occluders.{name}: need finite (low, high) with low <= high, got {v}")
         return self
 
-    def hides(self, t: float, u: float, v: float) -> bool:
-        """Whether the point imaged at (u, v) [px] is hidden at time t [s]."""
+    def hides(self, t: float, u: Any, v: Any) -> Any:
+        """Whether the point imaged at (u, v) [px] is hidden at time t [s] (on lanes: u, v floats or arrays)."""
         if not self.t0 <= t <= self.t1:
             return False
         (a0, b0), (a1, b1) = self.columns, self.to_columns or self.columns
         w = (t - self.t0) / (self.t1 - self.t0)
         left, right = a0 + w * (a1 - a0), b0 + w * (b1 - b0)
-        if not left <= u <= right:
-            return False
-        return self.rows is None or self.rows[0] <= v <= self.rows[1]
+        inside = (left <= u) & (u <= right)
+        return inside if self.rows is None else inside & (self.rows[0] <= v) & (v <= self.rows[1])
 
 
 class Faults(_Strict):
@@ -131,7 +133,8 @@ class FaultyCamera:
 
     Frames are taken at ``k / rate_hz`` (the simulation's camera instants), which gives the occluders' time.
     Every frame draws 3 uniforms and 3 normals whatever is visible, so the random faults of a frame do not depend
-    on what earlier frames saw. Other attributes are the inner camera's.
+    on what earlier frames saw. Other attributes are the inner camera's. :meth:`lane_frame` is the one
+    definition (a single run's frame, or N lanes of a batch, :meth:`batched`); :meth:`measure` is its Measurement.
     """
 
     def __init__(
@@ -147,28 +150,60 @@ class FaultyCamera:
         self.period = 1.0 / rate_hz
         self.intr, self.units = intr, units
         self.frame_index = 0
-        self._queue: deque[Measurement] = deque()
+        self._queue: deque[lanes.Frame] = deque()
+        self._o = kernels.SCALAR
+        self._draws = lanes.RngLanes([rng], None)
+        self._inner_lanes: Any = lanes.scalar_lanes(inner, "lane_frame", "measure", lanes.ScalarCamera)
 
     def __getattr__(self, name: str) -> Any:
+        if name == "inner":  # not set yet (copy, pickle)
+            raise AttributeError(name)
         return getattr(self.inner, name)
+
+    @classmethod
+    def batched(cls, parts: Sequence[FaultyCamera], index: np.ndarray) -> FaultyCamera:
+        """N lanes: the inner cameras batched, each lane's faults drawn from its member's generator."""
+        inner = type(parts[0].inner)
+        if not lanes.batchable(inner):
+            raise TypeError(f"camera {inner.__name__} has no batched form")
+        p = parts[0]
+        batched_inner = inner.batched([q.inner for q in parts], index)  # type: ignore[attr-defined]
+        out = cls(batched_inner, p.faults, p.fault_rng, 1.0 / p.period, p.intr, p.units)
+        out._o = kernels.VECTOR
+        out._draws = lanes.RngLanes([q.fault_rng for q in parts], index)
+        return out
 
     def measure(self, world: World) -> Measurement:
         """The inner camera's frame with the faults applied, ``latency_frames`` old (the first frame until then)."""
-        f = self.faults
+        f = self.lane_frame(world)
+        px = np.array([[f.u[0], f.v[0]], [f.u[1], f.v[1]], [f.u[2], f.v[2]]])
+        m = f.base
+        if m is None:
+            return Measurement(np.array(f.s), np.array(f.valid), px)
+        return replace(m, s=np.array(f.s), valid=np.array(f.valid), px=px)
+
+    def lane_frame(self, world: World) -> lanes.Frame:
+        """The inner camera's frame on lanes through the faults: occluders, drop-out (never in the first frame),
+        noise on the detected columns, the signal in the camera's units, then the latency queue."""
+        o, f = self._o, self.faults
         t = self.frame_index * self.period
         self.frame_index += 1
-        m = self.inner.measure(world)
-        px, valid = m.px.copy(), m.valid.copy()
+        fr = self._inner_lanes.lane_frame(world)
+        uni, nrm = self._draws.uniform_normal()
+        first = self.frame_index == 1  # a run starts with the target seen
+        nan = math.nan
+        u, v, valid = [], [], []
         for j in range(3):
-            if valid[j] and any(o.hides(t, float(px[j, 0]), float(px[j, 1])) for o in f.occluders):
-                valid[j] = False
-        drop = (self.fault_rng.random(3) < f.dropout) & (self.frame_index > 1)  # a run starts with the target seen
-        noise = self.fault_rng.normal(0.0, 1.0, 3) * f.noise_px
-        valid &= ~drop
-        px[:, 0] += noise
-        px[~valid] = np.nan
-        s = to_units(px[:, 0], self.intr, self.units)
-        self._queue.append(replace(m, s=s, valid=valid, px=px))
+            ok = fr.valid[j]
+            for occ in f.occluders:
+                ok = ok & lanes.lnot(o, occ.hides(t, fr.u[j], fr.v[j]))
+            if not first:
+                ok = ok & lanes.lnot(o, uni[j] < f.dropout)
+            valid.append(ok)
+            u.append(o.where(ok, fr.u[j] + nrm[j] * f.noise_px, nan))
+            v.append(o.where(ok, fr.v[j], nan))
+        s = lanes.to_units(o, u, self.units, float(self.intr.cx), float(self.intr.fx))
+        self._queue.append(lanes.Frame(s, u, v, valid, fr.true_u, fr.base))
         if len(self._queue) > f.latency_frames + 1:
             self._queue.popleft()
         return self._queue[0]
@@ -187,11 +222,31 @@ class FaultyWorld:
         self.inner, self.faults = inner, faults
         #: the scale this wrapper puts on (v1, v2): ``faults.wheel_scale``, or 1 where the world models it itself
         self.wheel_scale = faults.wheel_scale if wheel_scale is None else float(wheel_scale)
-        self._xi_motor = float(inner.xi())
+        self._xi_motor: Any = float(inner.xi())
         self._cmd = (0.0, 0.0, 0.0)
+        self._o = kernels.SCALAR
+        self._inner_lanes: Any = lanes.scalar_lanes(inner, "lane_advance", "advance", lanes.ScalarWorld)
 
     def __getattr__(self, name: str) -> Any:
+        if name == "inner":  # not set yet (copy, pickle)
+            raise AttributeError(name)
         return getattr(self.inner, name)
+
+    @classmethod
+    def batched(cls, parts: Sequence[FaultyWorld], index: np.ndarray) -> FaultyWorld:
+        """N lanes: the inner worlds batched, a pan motor per lane."""
+        inner = type(parts[0].inner)
+        if not lanes.batchable(inner):
+            raise TypeError(f"world {inner.__name__} has no batched form")
+        out = cls(inner.batched([q.inner for q in parts], index), parts[0].faults, parts[0].wheel_scale)  # type: ignore[attr-defined]
+        out._o = kernels.VECTOR
+        out._xi_motor = np.array([q._xi_motor for q in parts], dtype=float)[index]
+        return out
+
+    def reset_lanes(self, g_om: Any, xi: Any) -> None:
+        """The inner world's lanes placed; the motors and the cameras at xi."""
+        self.inner.reset_lanes(g_om, xi)  # type: ignore[attr-defined]
+        self._xi_motor = xi
 
     def reset(self, g_or: np.ndarray, g_om: np.ndarray, xi: float) -> None:
         """The inner world's reset; the motor and the camera at xi, the play centred."""
@@ -208,20 +263,32 @@ class FaultyWorld:
         self._cmd = (float(v1), float(v2), float(v_xi))
 
     def advance(self, dt: float) -> None:
+        """:meth:`lane_advance` with the held commands."""
+        self.lane_advance(*self._cmd, dt)
+
+    def lane_pose(self) -> tuple[Any, Any, Any]:
+        """The inner world's poses; xi is the pan motor's angle (what the robot measures)."""
+        g_or, g_om, _ = self._inner_lanes.lane_pose()
+        return g_or, g_om, self._xi_motor
+
+    def lane_g_ts(self) -> Any:
+        """The inner world's true camera pose (its pan joint: the camera)."""
+        return lanes.g_ts_of(self.inner)
+
+    def lane_advance(self, v1: Any, v2: Any, v_xi: Any, dt: float) -> None:
         """Executed (v1, v2) = wheel_scale x commanded; the motor turns by v_xi dt and drags the camera through
         the backlash; then the inner world advances dt [s]."""
-        v1, v2, v_xi = self._cmd
+        o = self._o
         k, half = self.wheel_scale, 0.5 * self.faults.pan_backlash
         motor = self._xi_motor + v_xi * dt
-        xi_cam = float(self.inner.xi())
-        goal = min(max(xi_cam, motor - half), motor + half)
-        self.inner.apply(k * v1, k * v2, (goal - xi_cam) / dt if dt > 0 else 0.0)
-        self.inner.advance(dt)
+        xi_cam = self._inner_lanes.lane_pose()[2]
+        goal = lanes.lmin(o, lanes.lmax(o, xi_cam, motor - half), motor + half)
+        self._inner_lanes.lane_advance(k * v1, k * v2, (goal - xi_cam) / dt if dt > 0 else 0.0 * goal, dt)
         self._xi_motor = motor
 
     def xi(self) -> float:
         """The pan motor's angle [rad] (the measured pan angle)."""
-        return self._xi_motor
+        return float(self._xi_motor)
 
     def g_om(self) -> np.ndarray:
         """The inner world's robot pose."""
@@ -266,15 +333,23 @@ class LostPolicy:
     last_side: float = 1.0  #: +1 left, -1 right, of the latest frame with a valid point
 
     def observe(self, meas: Measurement) -> None:
-        """Update the last side from a frame's valid points (their mean column)."""
-        u = meas.px[meas.valid, 0]
-        if u.size and np.all(np.isfinite(u)):
-            self.last_side = 1.0 if float(u.mean()) <= self.cx else -1.0
+        """Update the last side from a frame's valid points (their mean column, :func:`last_side`)."""
+        valid = [bool(x) for x in meas.valid]
+        self.last_side = last_side(kernels.SCALAR, meas.px[:, 0].tolist(), valid, self.cx, self.last_side)
 
     @property
     def search_v_xi(self) -> float:
         """The pan rate [rad/s] of the ``stop`` search: toward the last side seen."""
         return self.last_side * self.search_rate
+
+
+def last_side(o: kernels.Ops, u: Sequence[Any], valid: Sequence[Any], cx: float, prev: Any) -> Any:
+    """The side of the image where a frame saw the target, on lanes: +1 where the mean column of its valid points
+    [px] is left of ``cx`` (or on it), -1 right; ``prev`` where no point is valid (or a column is not finite)."""
+    n = valid[0] + valid[1] + valid[2]
+    total = o.where(valid[0], u[0], 0.0) + o.where(valid[1], u[1], 0.0) + o.where(valid[2], u[2], 0.0)
+    mean = total / o.where(n > 0, n, 1)
+    return o.where((n > 0) & o.isfinite(mean), o.where(mean <= cx, 1.0, -1.0), prev)
 
 
 def lost_policy(scn: Scenario, intr: Intrinsics) -> LostPolicy:

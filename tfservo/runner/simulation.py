@@ -12,37 +12,43 @@ trajectory, the metrics and the ``expect:`` checks. Build one with :func:`tfserv
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
 from tfservo.core.interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
-from tfservo.laws import kernels
 from tfservo.laws.sensor import Geometry
+from tfservo.parts import lanes
 from tfservo.parts.calibration import Calibration, EstimationError
 from tfservo.parts.camera import LowPass, Measurement
-from tfservo.parts.control import ControlOutput
 from tfservo.parts.faults import LostPolicy
+from tfservo.runner.loop import MAX_LOSS_EVENTS, MAX_SATURATION_EVENTS, Loop, RunFailed
+
+__all__ = ["MAX_LOSS_EVENTS", "MAX_SATURATION_EVENTS", "Result", "RunFailed", "Simulation", "StageClock", "Step"]
 from tfservo.runner.outputs import AtomicFile, RunDir, atomic_path, strict_json, write_text_atomic
 from tfservo.runner.scenario import Scenario
-from tfservo.runner.trajectory import Trajectory, csv_header, format_rows
+from tfservo.runner.trajectory import COLUMNS, Trajectory, csv_header, format_rows
 
 #: Rows preallocated for the in-memory trajectory at most (it doubles beyond): a huge duration costs nothing upfront.
 _PREALLOCATE_ROWS = 1 << 16
 
-#: Saturation start / stop events logged per run; a controller that keeps switching gets one line saying so.
-MAX_SATURATION_EVENTS = 20
-#: Target lost / found events logged per run (frame drop-outs make many); then one line saying so.
-MAX_LOSS_EVENTS = 20
+#: Rows added to the running metrics at a time (one numpy pass per block).
+_METRICS_BLOCK = 1024
 
 
-class RunFailed(RuntimeError):
-    """The run itself failed (target lost too long, non-finite state); the outputs so far are kept."""
+def _scalar_estimator(est: Any) -> lanes.ScalarEstimator:
+    return lanes.ScalarEstimator(est, EstimationError)
+
+
+def _overrides(obs: object, hook: str) -> bool:
+    """Whether ``obs`` does something on ``hook`` (its class overrides the no-op of BaseObserver, or it is not one)."""
+    from tfservo.runner.observers import BaseObserver
+
+    return getattr(type(obs), hook, None) is not getattr(BaseObserver, hook)
 
 
 @dataclass(slots=True)
@@ -190,26 +196,22 @@ class Result:
 
 
 class StageClock:
-    """Wall time per stage of the loop [s]: ``lap(stage)`` charges the time since the previous lap to ``stage``.
+    """Wall time per stage of the loop [s], as ``tfservo bench`` measures it: the bench times the parts (wrappers
+    installed with :attr:`Simulation.part_hook`), the loop itself carries no timing.
 
-    Stages: ``physics`` (world.advance), ``sensor`` (camera.measure; a rendered camera's own split moves into
+    Stages: ``physics`` (the world), ``sensor`` (the camera; a rendered camera's own split moves into
     ``rendering`` and ``detection``), ``estimation``, ``control`` (controller and pan), ``recording`` (observers
-    whose ``stage`` is ``recording``), ``bookkeeping`` (the loop's own work and the other observers), ``rest``.
+    whose ``stage`` is ``recording``), ``bookkeeping`` (the loop's own work and the other observers).
     """
 
-    STAGES = (
-        "physics", "rendering", "detection", "sensor", "estimation", "control", "recording", "bookkeeping", "rest",
-    )  # fmt: skip
+    STAGES = ("physics", "rendering", "detection", "sensor", "estimation", "control", "recording", "bookkeeping")
 
     def __init__(self) -> None:
         self.seconds = dict.fromkeys(self.STAGES, 0.0)
-        self._t = time.perf_counter()
 
-    def lap(self, stage: str) -> None:
-        """Charge the time since the last lap to ``stage``."""
-        now = time.perf_counter()
-        self.seconds[stage] = self.seconds.get(stage, 0.0) + now - self._t
-        self._t = now
+    def add(self, stage: str, seconds: float) -> None:
+        """Charge ``seconds`` to ``stage``."""
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
 
     def move(self, src: str, dst: str, seconds: float) -> None:
         """Re-attribute ``seconds`` from stage ``src`` to ``dst``."""
@@ -244,7 +246,9 @@ class Simulation:
     )  #: the full a-priori analysis (:func:`tfservo.runner.theory.prior`)
     build_s: float = 0.0
     log: Callable[[str], None] = print
-    clock: StageClock | None = None  #: per-stage time accounting (``tfservo bench``); None: off, no cost
+    #: called as ``part_hook(role, part)`` for each lane part when the run starts (role: world, camera,
+    #: estimator, controller, pan); what it returns is used instead (``tfservo bench`` times the parts so)
+    part_hook: Callable[[str, Any], Any] | None = None
     on_lost: LostPolicy | None = None  #: what the loop does while the target is lost (None: ``fail``)
     #: rows the in-memory :attr:`trajectory` holds at most (evenly decimated beyond, ``Trajectory.max_rows``);
     #: None: every step. The metrics see every step either way (:class:`tfservo.runner.metrics.RunningMetrics`).
@@ -260,27 +264,12 @@ class Simulation:
         self.metrics_observer = MetricsObserver()
         self.observers: list[Observer] = [self.metrics_observer]
         self.i = 0
-        self.saturated_steps = 0
-        self.estimator_failures = 0
-        self.lost_frames = 0
-        self._cam_period = 1.0 / self.scenario.camera.rate_hz
-        self._next_frame_t = 0.0
-        self._last_frame_t: float | None = None
-        self._last_valid_t = 0.0
-        self._s_held: np.ndarray | None = None
-        self._g_hat = np.zeros(3)
-        self._n_valid = 3
-        self._lost = False  # the latest frame had fewer than three valid points
-        self._out: ControlOutput | None = None  # the latest command
+        self.loop: Loop | None = None  #: the control step (:class:`tfservo.runner.loop.Loop`), from :meth:`start`
         self._warnings: dict[str, int] = {}
-        # events: the c_r segments still to start (t0 [s], description), saturation and target-loss states
-        self._segments_ahead = [(seg.t0, seg.describe()) for seg in self.motion.segments(self.scenario.duration)]
-        self._saturated = False
-        self._saturation_changes = 0
-        self._lost_since: float | None = None
-        self._loss_changes = 0
+        self._rows: list[tuple[float, ...]] = []  # rows not yet added to the running metrics
+        self._step_watchers: list[Observer] = []
+        self._frame_watchers: list[Observer] = []
         self._started = False
-        self._oracle = False
         self._t_start = 0.0
         self._result: Result | None = None
         self.output_errors: list[str] = []  #: observers that failed to finish (their files), "Name: error"
@@ -296,6 +285,21 @@ class Simulation:
         """True once the last step (t = duration) has been taken."""
         return self.i > self.n_steps
 
+    @property
+    def lost_frames(self) -> int:
+        """Camera frames with fewer than three valid points so far."""
+        return int(self.loop.lost_frames) if self.loop is not None else 0
+
+    @property
+    def saturated_steps(self) -> int:
+        """Steps whose command was scaled down to the limits so far."""
+        return int(self.loop.saturated_steps) if self.loop is not None else 0
+
+    @property
+    def estimator_failures(self) -> int:
+        """Steps whose estimate failed (the last one held) so far."""
+        return int(self.loop.estimator_failures) if self.loop is not None else 0
+
     # -------------------------------------------------------------------------------------------- observers
     def start(self, observers: Iterable[Observer] = ()) -> None:
         """Attach ``observers`` and tell them the run starts (``step`` calls this when not done yet)."""
@@ -306,12 +310,48 @@ class Simulation:
         if self.trajectory_max_rows is not None and not len(self.trajectory):
             n = min(self.n_steps + 1, self.trajectory_max_rows, _PREALLOCATE_ROWS)
             self.trajectory = Trajectory(n, max_rows=self.trajectory_max_rows)
-        self._oracle = isinstance(self.estimator, OracleEstimator)  # a runtime protocol check: once, not per step
+        self.loop = self._make_loop()
+        mo = self.metrics_observer
+        self._step_watchers = [o for o in self.observers if o is not mo and _overrides(o, "on_step")]
+        self._frame_watchers = [o for o in self.observers if o is not mo and _overrides(o, "on_frame")]
         self._t_start = time.perf_counter()
         for obs in self.observers:
             obs.on_start(self)
         for w in self.calibration.warnings if self.calibration is not None else ():
             self.event(0.0, "warn", f"calibration: {w}")
+
+    def _make_loop(self) -> Loop:
+        """The loop over this run's parts, on one lane (:mod:`tfservo.parts.lanes`)."""
+        hook = self.part_hook or (lambda role, part: part)
+        est: Any = self.estimator
+        oracle = isinstance(est, OracleEstimator)  # a runtime protocol check: once, not per step
+        if not oracle:
+            est = lanes.scalar_lanes(est, "lane_estimate", "estimate", _scalar_estimator)
+        world = hook("world", self.world)
+        scn, lost = self.scenario, self.on_lost
+        return Loop(
+            world=world,
+            camera=hook("camera", lanes.scalar_lanes(self.camera, "lane_frame", "measure", lanes.ScalarCamera)),
+            estimator=hook("estimator", est),
+            controller=hook(
+                "controller", lanes.scalar_lanes(self.controller, "lane_step", "step", lanes.ScalarController)
+            ),  # noqa: E501
+            pan=hook("pan", lanes.scalar_lanes(self.pan, "lane_step", "step", lanes.ScalarPan)),
+            motion=self.motion,
+            dt=self.dt,
+            n_steps=self.n_steps,
+            camera_rate_hz=scn.camera.rate_hz,
+            max_lost_s=scn.camera.max_lost_s,
+            feedforward=scn.controller.feedforward,
+            oracle=oracle,
+            lowpass=self.lowpass,
+            on_lost=lost.policy if lost is not None else "fail",
+            search_rate=lost.search_rate if lost is not None else 0.0,
+            cx=lost.cx if lost is not None else 0.0,
+            event=self.event,
+            on_frame=self._on_frame,
+            segments=[(seg.t0, seg.describe()) for seg in self.motion.segments(scn.duration)],
+        )
 
     def event(self, t: float, level: str, text: str) -> None:
         """Tell every observer that something happened at ``t`` [s] (``info``, ``warn``, ``error``)."""
@@ -321,165 +361,71 @@ class Simulation:
     # ------------------------------------------------------------------------------------------------- loop
     def step(self) -> Step:
         """Take one control step at t = i dt; raise :class:`RunFailed` when the run cannot go on."""
+        step = self._step(True)
+        assert step is not None
+        return step
+
+    def _step(self, want_step: bool) -> Step | None:
+        """One step of :attr:`loop`: its row to the trajectory and the metrics, a :class:`Step` to the observers
+        that watch steps (built only for them, or when ``want_step``)."""
         if not self._started:
             self.start()
         if self.done:
             raise RuntimeError("the simulation is finished")
-        clk = self.clock
-        if clk is not None:
-            clk.lap("rest")
-        i, t, world = self.i, self.t, self.world
-        o = kernels.SCALAR
-        g_or, g_om, xi = world.g_or(), world.g_om(), world.xi()
-        or_l, om_l = g_or.tolist(), g_om.tolist()
-        g_t = kernels.between(o, or_l, om_l)
-        g = np.array(g_t)
-        frame = None
-        if t >= self._next_frame_t - 1e-9:  # a camera frame (the camera is sampled at camera.rate_hz)
-            self._next_frame_t += self._cam_period
-            frame = self._frame(t)
-        s = self._s_held
-        assert s is not None  # the first frame is taken at t = 0 and a run without one fails there
-        est = self.estimator
-        if clk is not None:
-            clk.lap("bookkeeping")
-        policy = self.on_lost.policy if self.on_lost is not None and self._lost else "fail"
-        if policy != "fail":  # hold, stop: the last estimate (faults.on_lost)
-            g_hat = self._g_hat
-        elif self._oracle:
-            g_hat = cast(OracleEstimator, est).estimate_true(g)
-        else:
-            try:
-                g_hat = cast(Estimator, est).estimate(s, xi)
-            except EstimationError as e:
-                self.estimator_failures += 1
-                self.event(t, "warn", f"{e}; holding the last estimate")
-                g_hat = self._g_hat
-        self._g_hat = g_hat
-        if clk is not None:
-            clk.lap("estimation")
-        while self._segments_ahead and self._segments_ahead[0][0] <= t + 1e-9:
-            t0, text = self._segments_ahead.pop(0)
-            if t0 > 0.0:  # the first segment is the scenario's start, no change
-                self.event(t, "info", f"c_r segment from t = {t0:g} s: {text}")
-        c_r_ff = self.motion.c_r(t) if self.scenario.controller.feedforward else None
-        if policy == "stop" and self._out is not None:  # the platform stops, alpha and z_hat are held
-            out = ControlOutput(0.0, 0.0, 0.0, self._out.z_hat, self._out.alpha, False)
-        else:
-            out = self.controller.step(g_hat, self.dt, c_r_ff)
-        self._out = out
-        if out.saturated:
-            self.saturated_steps += 1
-        if out.saturated != self._saturated:
-            self._saturated = out.saturated
-            self._saturation_changes += 1
-            if self._saturation_changes <= MAX_SATURATION_EVENTS:
-                self.event(t, "warn" if out.saturated else "info",
-                           "velocity saturation starts" if out.saturated else "velocity saturation ends")  # fmt: skip
-            elif self._saturation_changes == MAX_SATURATION_EVENTS + 1:
-                self.event(t, "info", "velocity saturation keeps switching: further changes not logged")
-        if policy == "stop":
-            assert self.on_lost is not None
-            v_xi = self.on_lost.search_v_xi  # toward the side the target was last seen
-        else:
-            v_xi = self.pan.step(s, xi, out.v2)
-        if clk is not None:
-            clk.lap("control")
-        gh_l, z_l = g_hat.tolist(), out.z_hat.tolist()
-        est_error = kernels.norm(o, kernels.compose(o, g_t, kernels.inverse(o, gh_l)))
-        row = (
-            t,
-            *g_t,
-            *gh_l,
-            *z_l,
-            kernels.norm(o, g_t),
-            kernels.norm(o, z_l),
-            out.alpha,
-            xi,
-            out.v1,
-            out.v2,
-            v_xi,
-            *s.tolist(),
-            *om_l,
-            *or_l,
-            est_error,
-            float(self._n_valid),
-        )  # fmt: skip  (COLUMNS order)
-        step = Step(
-            i, t, g, g_hat, out.z_hat, out.alpha, xi, out.v1, out.v2, v_xi, s, g_om, g_or, est_error,
-            self._n_valid, out.saturated, frame, row,
-        )  # fmt: skip
+        loop = self.loop
+        assert loop is not None
+        i = self.i
+        row, frame, sat = loop.compute(i)
         self.trajectory.append(row)
-        if clk is None:
-            for obs in self.observers:
+        rows = self._rows
+        rows.append(row)
+        if len(rows) >= _METRICS_BLOCK:
+            self._flush_metrics()
+        step = None
+        if want_step or self._step_watchers:
+            step = self._make_step(i, row, frame, sat)
+            for obs in self._step_watchers:
                 obs.on_step(step)
-        else:
-            clk.lap("bookkeeping")
-            for obs in self.observers:
-                obs.on_step(step)
-                clk.lap(getattr(obs, "stage", "bookkeeping"))
-        if not math.isfinite(sum(row)):  # NaN or inf anywhere
-            raise RunFailed(f"non-finite state at t = {t:.3f} s")
-        if i < self.n_steps:
-            world.apply(out.v1, out.v2, v_xi)
-            if clk is not None:
-                clk.lap("bookkeeping")
-            world.advance(self.dt)
-            if clk is not None:
-                clk.lap("physics")
-        self.i += 1
+        loop.advance(i, row)
+        self.i = i + 1
         return step
 
-    def _frame(self, t: float) -> Measurement:
-        clk = self.clock
-        if clk is not None:
-            clk.lap("bookkeeping")
-        meas = self.camera.measure(self.world)
-        if clk is not None:
-            clk.lap("sensor")
-            split = getattr(self.camera, "last_timings", None)  # a rendered camera: (render_s, detect_s)
-            if split is not None:
-                clk.move("sensor", "rendering", split[0])
-                clk.move("sensor", "detection", split[1])
-        self._n_valid = n_valid = int(meas.valid.sum())
-        if clk is None:
-            for obs in self.observers:
-                obs.on_frame(t, meas)
-        else:
-            for obs in self.observers:
-                obs.on_frame(t, meas)
-                clk.lap(getattr(obs, "stage", "bookkeeping"))
-        self._check_warnings(t)
-        if self.on_lost is not None:
-            self.on_lost.observe(meas)
-        self._lost = n_valid != len(meas.valid)
-        if n_valid == len(meas.valid):
-            s_new = meas.s
-            if self.lowpass is not None:
-                s_new = self.lowpass(s_new, t - self._last_frame_t if self._last_frame_t is not None else 0.0)
-            self._s_held, self._last_valid_t, self._last_frame_t = s_new, t, t
-            if self._lost_since is not None:
-                self._loss_event(t, f"target found again (3/3 points valid) after {t - self._lost_since:.2f} s")
-                self._lost_since = None
-            return meas
-        self.lost_frames += 1
-        if self._lost_since is None:
-            self._lost_since = t
-            self._loss_event(t, f"target lost ({self._n_valid}/3 points valid)", "warn")
-        if self._s_held is None:
-            raise RunFailed(f"target not fully visible in the first camera frame ({self._n_valid}/3 points)")
-        max_lost_s = self.scenario.camera.max_lost_s
-        if t - self._last_valid_t > max_lost_s:
-            raise RunFailed(f"target lost for more than camera.max_lost_s = {max_lost_s} s at t = {t:.2f} s")
-        return meas
+    def _make_step(self, i: int, row: tuple[float, ...], frame: lanes.Frame | None, sat: Any) -> Step:
+        a = np.array(row)
+        meas = self._measurement(frame) if frame is not None else None
+        loop = self.loop
+        assert loop is not None
+        return Step(
+            i, row[0], a[1:4], a[4:7], a[7:10], row[12], row[13], row[14], row[15], row[16], a[17:20], a[20:23],
+            a[23:26], row[26], int(row[27]), bool(sat), meas, row,
+        )  # fmt: skip
 
-    def _loss_event(self, t: float, text: str, level: str = "info") -> None:
-        """A target lost / found event, the first :data:`MAX_LOSS_EVENTS` of them, then one saying so."""
-        self._loss_changes += 1
-        if self._loss_changes <= MAX_LOSS_EVENTS:
-            self.event(t, level, text)
-        elif self._loss_changes == MAX_LOSS_EVENTS + 1:
-            self.event(t, "info", "target keeps being lost and found: further changes not logged (detections_lost)")
+    def _measurement(self, fr: lanes.Frame) -> Measurement:
+        """The frame as the observers see it (the camera's own Measurement, faults applied)."""
+        px = np.array([[fr.u[0], fr.v[0]], [fr.u[1], fr.v[1]], [fr.u[2], fr.v[2]]])
+        if fr.base is not None:
+            return replace(fr.base, s=np.array(fr.s), valid=np.array(fr.valid), px=px)
+        cy = float(self.camera.intr.cy)
+        true_px = None if fr.true_u is None else np.array([[u, cy] for u in fr.true_u])
+        return Measurement(np.array(fr.s), np.array(fr.valid), px, None, true_px)
+
+    def _on_frame(self, t: float, fr: lanes.Frame) -> None:
+        # the metrics take a frame's detection error, which only a camera that detects has (fr.base)
+        watchers = self._frame_watchers if fr.base is None else [self.metrics_observer, *self._frame_watchers]
+        if watchers:
+            meas = self._measurement(fr)
+            for obs in watchers:
+                obs.on_frame(t, meas)
+        self._check_warnings(t)
+
+    def _flush_metrics(self) -> None:
+        """Add the rows kept since the last flush to the running metrics (one numpy pass per block)."""
+        if self._rows:
+            running = self.metrics_observer.running
+            if running is not None:
+                block = np.array(self._rows, dtype=float)
+                running.update({c: block[:, j] for j, c in enumerate(COLUMNS)})
+            self._rows.clear()
 
     def _check_warnings(self, t: float) -> None:
         """Surface new simulator warnings as events (checked once per camera frame)."""
@@ -508,6 +454,7 @@ class Simulation:
         finally:
             self._check_warnings(self.t)
         wall_s = self.build_s + time.perf_counter() - self._t_start
+        self._flush_metrics()
         metrics = self.metrics_observer.metrics(self, wall_s=wall_s, error=error, interrupted=interrupted)
         if interrupted:
             metrics["stopped_in"] = "loop"
@@ -532,7 +479,7 @@ class Simulation:
                 if should_stop is not None and (why := should_stop()):
                     interrupted, error = True, f"interrupted ({why})"
                     break
-                self.step()
+                self._step(False)
         except RunFailed as e:
             error = str(e)
             self.event(self.t, "error", error)

@@ -6,7 +6,7 @@ exactly (eqs. 3-4); the reference follows its piecewise-constant c_r the same wa
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -22,13 +22,15 @@ if TYPE_CHECKING:
 class KinematicWorld:
     """An ideal unicycle with a pan joint xi_dot = v_xi, and a target moving rigidly with the reference.
 
-    The state is kept in Python floats and advanced by :mod:`tfservo.laws.kernels` (the batch of
-    :mod:`tfservo.runner.batch` runs the same lines on arrays).
+    The state is kept in Python floats and advanced by :mod:`tfservo.laws.kernels`; :meth:`batched` makes one
+    world of N lanes (robot poses and pan angles as (N,) arrays, one reference for all) that the same lines advance
+    (:mod:`tfservo.parts.lanes`).
     """
 
     def __init__(self, geom: sensor.Geometry, motion: Motion) -> None:
         self.geom = geom
         self.motion: Motion = motion
+        self._o = kernels.SCALAR
         self.t = 0.0
         self._g_om: kernels.G = (0.0, 0.0, 0.0)
         self._g_or = np.zeros(3)
@@ -54,13 +56,45 @@ class KinematicWorld:
         self._cmd = (float(v1), float(v2), float(v_xi))
 
     def advance(self, dt: float) -> None:
-        """Integrate dt [s] exactly under the held commands, g_om <- g_om exp(dt C v) (eqs. 3-4); the reference
+        """Integrate dt [s] exactly under the held commands (:meth:`lane_advance`)."""
+        self.lane_advance(*self._cmd, dt)
+
+    # ------------------------------------------------------------------------------ lanes (tfservo.parts.lanes)
+    @classmethod
+    def batched(cls, parts: Sequence[KinematicWorld], index: np.ndarray) -> KinematicWorld:
+        """The worlds ``parts[index[k]]`` as one world of N lanes (they share the geometry and the reference)."""
+        w0 = parts[0]
+        out = cls(w0.geom, w0.motion)
+        out._o = kernels.VECTOR
+        out.t, out._g_or = w0.t, w0._g_or.copy()
+        out._g_om = tuple(np.array([p._g_om[j] for p in parts], dtype=float)[index] for j in range(3))  # type: ignore[assignment]
+        out._xi = np.array([p._xi for p in parts], dtype=float)[index]  # type: ignore[assignment]
+        return out
+
+    def reset_lanes(self, g_om: kernels.GLike, xi: kernels.Num) -> None:
+        """Place the robot of each lane (F_m in F_o) and its pan angle; the reference stays."""
+        self._g_om = (g_om[0], g_om[1], g_om[2])
+        self._xi = xi
+
+    def lane_pose(self) -> tuple[kernels.G, kernels.G, kernels.Num]:
+        """(g_or, g_om, xi) on lanes (g_or, shared, as floats)."""
+        g_or = self._g_or
+        return (float(g_or[0]), float(g_or[1]), float(g_or[2])), self._g_om, self._xi
+
+    def lane_g_ts(self) -> kernels.G:
+        """The true camera pose in the target frame on lanes: g_ts = g_tr g_rm g_ms(xi)."""
+        o = self._o
+        g_or = self._g_or
+        g = kernels.between(o, (float(g_or[0]), float(g_or[1]), float(g_or[2])), self._g_om)
+        return kernels.g_ts(o, self._g_tr, g, self.geom.d, self.geom.lateral, self._xi)
+
+    def lane_advance(self, v1: kernels.Num, v2: kernels.Num, v_xi: kernels.Num, dt: float) -> None:
+        """Integrate dt [s] exactly under (v1, v2, v_xi), g_om <- g_om exp(dt C v) (eqs. 3-4); the reference
         follows c_r(t)."""
-        o = kernels.SCALAR
-        v1, v2, v_xi = self._cmd
+        o = self._o
         self._g_om = kernels.compose(o, self._g_om, kernels.exp(o, dt * v1, 0.0, dt * v2))
         self._g_or = self.motion.integrate(self._g_or, self.t, dt)
-        self._xi += v_xi * dt
+        self._xi = self._xi + v_xi * dt
         self.t += dt
 
     def teleport(self, g_om: np.ndarray, xi: float) -> None:
@@ -90,10 +124,7 @@ class KinematicWorld:
 
     def g_ts(self) -> np.ndarray:
         """True camera pose in the target frame: g_ts = g_tr g_rm g_ms(xi)."""
-        o = kernels.SCALAR
-        g_or = self._g_or
-        g = kernels.between(o, (float(g_or[0]), float(g_or[1]), float(g_or[2])), self._g_om)
-        return np.array(kernels.g_ts(o, self._g_tr, g, self.geom.d, self.geom.lateral, self._xi))
+        return np.array(self.lane_g_ts())
 
     def warnings(self) -> Mapping[str, int]:
         """Exact integration raises no warnings."""
