@@ -60,7 +60,7 @@ def test_batch_equals_single_runs(name):
     overrides = ["duration=30", "recording.figure=false"]
     scn = scenario.load(SCENARIOS / f"{name}.yaml", overrides=overrides)
     g0 = np.array([scn.robot.initial_error, [-0.8, -0.4, -0.2], [-1.2, 0.3, 0.5]])
-    res = batch.run_batch(scn, g0)
+    res = batch.run_batch(scn, g0, max_rows=None)
 
     def load(g):
         return scenario.load(SCENARIOS / f"{name}.yaml", overrides=[*overrides, f"robot.initial_error={g.tolist()}"])
@@ -104,7 +104,7 @@ def test_model_based_batch_equals_single_runs(case, tail, monkeypatch):
     overrides = ["duration=20", "recording.figure=false", "estimator.kind=model_based", *extra]
     scn = scenario.load(SCENARIOS / f"{name}.yaml", overrides=overrides)
     g0 = np.array(starts)
-    res = batch.run_batch(scn, g0)
+    res = batch.run_batch(scn, g0, max_rows=None)
     assert res.errors[-1] is not None and all(e is None for e in res.errors[:-1])
 
     def load(g):
@@ -135,7 +135,7 @@ def test_batch_with_noise_lowpass_and_seeds():
     )
     g0 = np.array([[-1.0, 0.6, 0.3], [-0.5, 0.2, 0.1], [-1.0, 0.6, 0.3]])
     seeds = [0, 0, 7]
-    res = batch.run_batch(base, g0, seeds=seeds)
+    res = batch.run_batch(base, g0, seeds=seeds, max_rows=None)
     for k in range(3):
         one = base.model_copy(
             update={"seed": seeds[k], "robot": base.robot.model_copy(update={"initial_error": tuple(g0[k])})}
@@ -151,7 +151,7 @@ def test_failed_members_stop_like_single_runs():
     """A member whose target leaves the field of view fails at the same step as its single run; others go on."""
     scn = scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=["duration=10", "recording.figure=false"])
     g0 = np.array([[-1.0, 0.6, 0.3], [-1.0, 0.6, 1.6]])  # the second starts facing away: not visible at t = 0
-    res = batch.run_batch(scn, g0)
+    res = batch.run_batch(scn, g0, max_rows=None)
     assert res.errors[0] is None and "first camera frame" in res.errors[1]
     assert res.n_rows[1] == 0 and res.n_rows[0] == 301
 

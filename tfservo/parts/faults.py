@@ -346,7 +346,7 @@ class LostPolicy:
 def last_side(o: kernels.Ops, u: Sequence[Any], valid: Sequence[Any], cx: float, prev: Any) -> Any:
     """The side of the image where a frame saw the target, on lanes: +1 where the mean column of its valid points
     [px] is left of ``cx`` (or on it), -1 right; ``prev`` where no point is valid (or a column is not finite)."""
-    n = valid[0] + valid[1] + valid[2]
+    n = 0 + valid[0] + valid[1] + valid[2]  # a count (numpy adds bools as "or")
     total = o.where(valid[0], u[0], 0.0) + o.where(valid[1], u[1], 0.0) + o.where(valid[2], u[2], 0.0)
     mean = total / o.where(n > 0, n, 1)
     return o.where((n > 0) & o.isfinite(mean), o.where(mean <= cx, 1.0, -1.0), prev)

@@ -206,7 +206,7 @@ class Loop:
         o = self.o
         fr = self.camera.lane_frame(self.world)
         ok0, ok1, ok2 = fr.valid
-        self.n_valid = n_valid = ok0 + ok1 + ok2
+        self.n_valid = n_valid = 0 + ok0 + ok1 + ok2  # a count (numpy adds bools as "or")
         if self.on_frame is not None:
             self.on_frame(t, fr)
         if self.stops:
