@@ -2,10 +2,13 @@
 
 Every case runs in a fresh subprocess (its own peak memory, no warm caches from another case), repeats its
 measurement (median of ``repeats`` >= 3) and reports: wall time, real-time factor (simulated s / wall s), peak
-memory, the time per stage per simulated second (:class:`tfservo.runner.simulation.StageClock`), and its floor:
+memory, the time per stage per simulated second (:class:`tfservo.runner.simulation.StageClock`: the bench wraps the
+parts in timers, :func:`timed`; the loop carries no timing), and its floor:
 
 - kinematic single run: the bare arithmetic of the same control steps (:mod:`tfservo.laws.kernels`, no objects);
-- kinematic batch: its wall time for N runs x 90 s, metrics included (target <= 5 s);
+  the run must reach half its floor's speed;
+- kinematic batch (1,000 x 90 s): the bare vectorised kernels of the same steps (no objects); the batch must reach
+  half its floor's speed, its wall time and peak memory with the metrics are reported beside;
 - MuJoCo with the projection sensor: bare ``mj_step`` for the same simulated time;
 - MuJoCo rendered: a bare render loop (``update_scene`` + ``render``) replaying the same frames (same states);
 - 16 MuJoCo runs on 2 workers: the parallel efficiency = 16 x (one run's wall) / (2 x the pool's wall);
@@ -109,14 +112,130 @@ def _median_runs(fn: Callable[[], tuple[float, Any]], repeats: int) -> tuple[flo
     return statistics.median(walls), outs
 
 
-def _timed_sim(scn: Any, observers: list[Any] | None = None) -> tuple[float, Any]:
-    from tfservo.runner.build import build
+class _Timed:
+    """A lane part (:mod:`tfservo.parts.lanes`) whose calls are charged to a stage of a
+    :class:`tfservo.runner.simulation.StageClock`; other attributes are the part's."""
+
+    def __init__(self, part: Any, clock: Any, stage: str) -> None:
+        self._part, self._clock, self._stage = part, clock, stage
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "_part":
+            raise AttributeError(name)
+        return getattr(self._part, name)
+
+    def _timed(self, fn: Callable[..., Any], *args: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            self._clock.add(self._stage, time.perf_counter() - t0)
+
+
+class _TimedWorld(_Timed):
+    def lane_pose(self) -> Any:
+        return self._timed(self._part.lane_pose)
+
+    def lane_advance(self, *args: Any) -> None:
+        self._timed(self._part.lane_advance, *args)
+
+
+class _TimedCamera(_Timed):
+    def lane_frame(self, world: Any) -> Any:
+        frame = self._timed(self._part.lane_frame, world)
+        camera = getattr(self._part, "camera", self._part)  # a one-at-a-time camera's adapter holds it
+        split = getattr(camera, "last_timings", None)  # a rendered camera: (render_s, detect_s)
+        if split is not None:
+            self._clock.move("sensor", "rendering", split[0])
+            self._clock.move("sensor", "detection", split[1])
+        return frame
+
+
+class _TimedEstimator(_Timed):
+    def lane_estimate(self, *args: Any) -> Any:
+        return self._timed(self._part.lane_estimate, *args)
+
+
+class _TimedStep(_Timed):  # the controller and the pan control
+    def lane_step(self, *args: Any) -> Any:
+        return self._timed(self._part.lane_step, *args)
+
+
+_TIMERS: dict[str, tuple[type[_Timed], str]] = {
+    "world": (_TimedWorld, "physics"),
+    "camera": (_TimedCamera, "sensor"),
+    "estimator": (_TimedEstimator, "estimation"),
+    "controller": (_TimedStep, "control"),
+    "pan": (_TimedStep, "control"),
+}
+
+
+class _TimedObserver(BaseObserver):
+    """An observer whose frames and steps are charged to its ``stage`` (default ``bookkeeping``)."""
+
+    def __init__(self, inner: Any, clock: Any) -> None:
+        self.inner, self.clock = inner, clock
+        self.stage = getattr(inner, "stage", "bookkeeping")
+
+    def on_start(self, sim: Any) -> None:
+        self.inner.on_start(sim)
+
+    def on_frame(self, t: float, frame: Any) -> None:
+        t0 = time.perf_counter()
+        self.inner.on_frame(t, frame)
+        self.clock.add(self.stage, time.perf_counter() - t0)
+
+    def on_step(self, step: Any) -> None:
+        t0 = time.perf_counter()
+        self.inner.on_step(step)
+        self.clock.add(self.stage, time.perf_counter() - t0)
+
+    def on_event(self, t: float, level: str, text: str) -> None:
+        self.inner.on_event(t, level, text)
+
+    def on_finish(self, result: Any) -> None:
+        self.inner.on_finish(result)
+
+
+def timed(sim: Any, observers: list[Any]) -> tuple[Any, list[Any]]:
+    """Install the stage timing around ``sim``'s parts (:attr:`tfservo.Simulation.part_hook`) and ``observers``;
+    returns the clock and the wrapped observers. After the run, :func:`close_clock` books the rest."""
     from tfservo.runner.simulation import StageClock
 
+    clock = StageClock()
+
+    def hook(role: str, part: Any) -> Any:
+        cls, stage = _TIMERS[role]
+        return cls(part, clock, stage)
+
+    sim.part_hook = hook
+    sim.clock = clock
+    return clock, [_TimedObserver(o, clock) for o in observers]
+
+
+def close_clock(clock: Any, wall_s: float) -> None:
+    """``bookkeeping``: the run's wall time less the stages timed (the loop's own work, the metrics, events)."""
+    clock.add("bookkeeping", wall_s - sum(clock.seconds.values()))
+
+
+def _timed_sim(scn: Any, observers: list[Any] | None = None) -> tuple[float, Any]:
+    from tfservo.runner.build import build
+
     sim = build(scn, log=lambda s: None)
-    sim.clock = StageClock()
+    clock, obs = timed(sim, observers or [])
     t0 = time.perf_counter()
-    res = sim.run(observers=observers or [])
+    res = sim.run(observers=obs)
+    wall = time.perf_counter() - t0
+    close_clock(clock, wall)
+    return wall, (res, sim)
+
+
+def _untimed_sim(scn: Any) -> tuple[float, Any]:
+    from tfservo.runner.build import build
+
+    sim = build(scn, log=lambda s: None)
+    t0 = time.perf_counter()
+    res = sim.run()
     return time.perf_counter() - t0, (res, sim)
 
 
@@ -133,16 +252,21 @@ def case_kinematic(quick: bool, repeats: int) -> CaseResult:
     """Kinematic Fig. 5, one run at 30 Hz, output files excluded; floor: the bare kernels of the same steps."""
     duration = 30.0 if quick else 90.0
     scn = _scenario("fig5_pan_moving_target", f"duration={duration}")
-    wall, outs = _median_runs(lambda: _timed_sim(scn), repeats)
-    sims = [o[1] for o in outs]
-    floor = statistics.median(_kinematic_floor(sims[0]) for _ in range(repeats))
+    walls, floors, outs = [], [], []
+    for _ in range(repeats):  # the run and its floor in turn, so both see the same machine load
+        w, out = _untimed_sim(scn)
+        walls.append(w)
+        outs.append(out)
+        floors.append(_kinematic_floor(out[1]))
+    wall, floor = statistics.median(walls), statistics.median(floors)
+    sims = [_timed_sim(scn)[1][1] for _ in range(repeats)]  # the stage split, timed apart (wrappers cost)
     rtf = duration / wall
     return CaseResult(
         "kinematic_fig5", f"kinematic Fig. 5, {duration:g} s at 30 Hz", wall, duration, rtf,
         floor_rtf=duration / floor, floor_what="bare kernels of the same steps",
-        ratio_to_floor=floor / wall, target=">= 1000x real time", target_value=1000.0,
+        ratio_to_floor=floor / wall, target=">= 0.5 x bare kernels", target_value=0.5, metric="ratio_to_floor",
         peak_rss_mb=_peak_mb(), stages_per_sim_s=_stages(sims, duration),
-        extra={"us_per_step": 1e6 * wall / len(outs[0][0].trajectory)},
+        extra={"us_per_step": 1e6 * wall / len(outs[0][0].trajectory), "rtf_target": ">= 1000x real time"},
     )  # fmt: skip
 
 
@@ -194,12 +318,23 @@ def _kinematic_floor_run(sim: Any) -> tuple[float, list[tuple[float, ...]]]:
 
 
 def case_batch(quick: bool, repeats: int) -> CaseResult:
-    """N kinematic Fig. 5 runs from random initial errors through tfservo.runner.batch, metrics included."""
+    """N kinematic Fig. 5 runs from random initial errors through tfservo.runner.batch; floor: the bare vectorised
+    kernels of the same steps (no objects). The ratio is the loop's (metrics off); the wall time and the peak
+    memory of the batch with its metrics are reported beside it."""
     from tfservo.runner.batch import run_batch
+    from tfservo.runner.build import build
 
     n, duration = (1000, 30.0) if quick else (1000, 90.0)
     scn = _scenario("fig5_pan_moving_target", f"duration={duration}")
     g0 = np.random.default_rng(1).uniform([-1.2, -0.6, -0.4], [-0.6, 0.6, 0.4], (n, 3))
+    sim = build(scn, log=lambda s: None)
+    loops, floors = [], []
+    for _ in range(repeats):  # the batch and its floor in turn, so both see the same machine load
+        t0 = time.perf_counter()
+        run_batch(scn, g0, with_metrics=False)
+        loops.append(time.perf_counter() - t0)
+        floors.append(_batch_floor_run(sim, g0)[0])
+    loop_wall, floor = statistics.median(loops), statistics.median(floors)
 
     def one() -> tuple[float, Any]:
         t0 = time.perf_counter()
@@ -208,14 +343,63 @@ def case_batch(quick: bool, repeats: int) -> CaseResult:
 
     wall, outs = _median_runs(one, repeats)
     failed = sum(e is not None for e in outs[0].errors)
-    # the target is for 1000 x 90 s; a quick batch (30 s) is scaled to it by its duration
+    # the wall target is for 1000 x 90 s; a quick batch (30 s) is scaled to it by its duration
     scaled = wall * 90.0 / duration
     return CaseResult(
-        "kinematic_batch", f"{n} x kinematic Fig. 5 ({duration:g} s), metrics included", wall, n * duration,
-        n * duration / wall, target="1000 x 90 s in <= 5 s", target_value=5.0, metric="wall_1000x90_s",
-        higher_is_better=False, peak_rss_mb=_peak_mb(),
-        extra={"wall_1000x90_s": scaled, "us_per_run_step": 1e6 * wall / (n * (duration * 30 + 1)), "failed": failed},
+        "kinematic_batch", f"{n} x kinematic Fig. 5 ({duration:g} s)", loop_wall, n * duration,
+        n * duration / loop_wall, floor_rtf=n * duration / floor, floor_what="bare vectorised kernels, same steps",
+        ratio_to_floor=floor / loop_wall, target=">= 0.5 x bare vectorised kernels; <= 600 MB",
+        target_value=0.5, metric="ratio_to_floor", peak_rss_mb=_peak_mb(),
+        extra={"wall_with_metrics_s": wall, "wall_1000x90_s": scaled, "failed": failed,
+               "us_per_run_step": 1e6 * loop_wall / (n * (duration * 30 + 1))},
     )  # fmt: skip
+
+
+def _batch_floor_run(sim: Any, g0: np.ndarray, block: int = 256) -> tuple[float, np.ndarray]:
+    """The batch's floor: the same steps for the members of ``g0`` (N, 3) as bare vectorised arithmetic
+    (tfservo.laws.kernels on (N,) arrays, no objects), rows written into a block of ``block`` steps; returns the
+    wall time and the last block (steps, 26 columns, N)."""
+    from tfservo.laws import kernels as k
+
+    v = k.VECTOR
+    n_lanes = len(g0)
+    geom, ctrl, cal = sim.geometry, sim.controller, sim.calibration
+    J_inv = tuple(np.linalg.inv(cal.J_s_g).ravel().tolist())
+    s_star, J_xi = tuple(cal.s_star.tolist()), tuple(cal.J_s_xi.tolist())
+    K = tuple(np.asarray(ctrl.K).ravel().tolist())
+    eps, eta, sat = ctrl.tf.epsilon, ctrl.tf.eta, ctrl.saturation
+    pts = [(float(x), float(y)) for x, y in geom.points_t]
+    g_tr = (float(geom.g_tr[0]), float(geom.g_tr[1]), float(geom.g_tr[2]))
+    fx, cx = float(sim.camera.intr.fx), float(sim.camera.intr.cx)
+    dt, steps, motion = sim.dt, sim.n_steps, sim.motion
+    k_s, s_m_star = sim.pan.k_s, sim.pan.s_m_star
+    rows = np.empty((block, 26, n_lanes))
+    t0 = time.perf_counter()
+    g_om = (g0[:, 0].copy(), g0[:, 1].copy(), g0[:, 2].copy())
+    g_or, xi, alpha = np.zeros(3), np.zeros(n_lanes), np.zeros(n_lanes)
+    for i in range(steps + 1):
+        t = i * dt
+        gor = g_or.tolist()
+        g = k.between(v, gor, g_om)
+        gts = k.g_ts(v, g_tr, g, geom.d, geom.lateral, xi)
+        s = tuple((cx - (cx - fx * (Y / X))) / fx for X, Y in k.points_in_camera(v, gts, pts))
+        g_hat = k.model_free(v, J_inv, s_star, J_xi, 0.0, s, xi)
+        v1, v2, ad, z = k.tf_command(v, eps, eta, K, alpha, g_hat, None)
+        sc = k.saturation_scale(v, v1, v2, sat.v1_max, sat.v2_max, sat.wheel_speed_max, sat.half_track)
+        v1, v2, ad = sc * v1, sc * v2, sc * ad
+        v_xi = k_s * (s[1] - s_m_star) - v2
+        row = rows[i % block]
+        for j, val in enumerate(
+            (t, *g, *g_hat, *z, k.norm(v, g), k.norm(v, z), alpha, xi, v1, v2, v_xi, *s, *g_om, *gor)
+        ):
+            row[j] = val
+        if i == steps:
+            break
+        alpha = k.wrap(v, alpha + ad * dt)
+        g_om = k.compose(v, g_om, k.exp(v, dt * v1, 0.0, dt * v2))
+        xi = xi + v_xi * dt
+        g_or = motion.integrate(g_or, t, dt)
+    return time.perf_counter() - t0, rows
 
 
 def case_mujoco_projection(quick: bool, repeats: int) -> CaseResult:
@@ -286,17 +470,17 @@ def case_mujoco_rendered(quick: bool, repeats: int, width: int, height: int, rec
     walls, sims, floors = [], [], []
     for r in range(repeats):
         from tfservo.runner.build import build
-        from tfservo.runner.simulation import StageClock
 
         sim = build(scn, log=lambda s: None)
-        sim.clock = StageClock()
         keep = _FrameStates(sim.world)
         obs: list[Any] = [keep]
         if record:
             obs.append(RerunRecorder(tmp / f"r{r}.rrd"))
+        clock, obs = timed(sim, obs)
         t0 = time.perf_counter()
         res = sim.run(observers=obs)
         walls.append(time.perf_counter() - t0)
+        close_clock(clock, walls[-1])
         sims.append(sim)
         floors.append(_render_floor(sim.world, keep.states))
         if res.error:

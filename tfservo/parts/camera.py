@@ -127,23 +127,21 @@ class ProjectionCamera(_Camera):
         detected."""
         o = self._o
         fx, cx, cy = self._fx, self._cx, self._cy
-        lim = self._limits
+        lim, nan, scalar = self._limits, math.nan, o is kernels.SCALAR
         u_true, ok = [], []
         for X, Y in kernels.points_in_camera(o, lanes.g_ts_of(world), self._points):
-            if o is kernels.SCALAR:  # floats divide by zero with an error, arrays with inf
+            if scalar:  # floats divide by zero with an error, arrays with inf
                 u_true.append(cx - fx * (Y / X if X != 0.0 else math.copysign(math.inf, Y)))
+                ok.append(bool(kernels.marker_detected(o, X, Y, *lim)))
             else:
                 u_true.append(cx - fx * (Y / X))
-            ok.append(kernels.marker_detected(o, X, Y, *lim))
+                ok.append(kernels.marker_detected(o, X, Y, *lim))
         u = u_true
         if self.noise_px > 0:
             n = self._noise.normal(self.noise_px)
             u = [u_true[0] + n[0], u_true[1] + n[1], u_true[2] + n[2]]
-        nan = math.nan
-        u = [o.where(ok[0], u[0], nan), o.where(ok[1], u[1], nan), o.where(ok[2], u[2], nan)]
-        v = [o.where(ok[0], cy, nan), o.where(ok[1], cy, nan), o.where(ok[2], cy, nan)]
-        if o is kernels.SCALAR:
-            ok = [bool(x) for x in ok]
+        u = [o.where(ok[j], u[j], nan) for j in range(3)]
+        v = [o.where(ok[j], cy, nan) for j in range(3)]
         return lanes.Frame(lanes.to_units(o, u, self.units, cx, fx), u, v, ok, u_true)
 
 

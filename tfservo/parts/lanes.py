@@ -215,3 +215,8 @@ def scalar_lanes(part: Any, lane: str, scalar: str, adapter: Callable[[Any], Any
     if own_lane is None or scalar in getattr(part, "__dict__", {}):
         return adapter(part)
     return part if own_scalar is None or issubclass(own_lane, own_scalar) else adapter(part)
+
+
+def world_lanes(world: Any) -> Any:
+    """A world's lane form: the world itself when it has one, else :class:`ScalarWorld`."""
+    return scalar_lanes(world, "lane_advance", "advance", ScalarWorld)

@@ -48,8 +48,8 @@ class RunFailed(RuntimeError):
 class Loop:
     """The control step of one run (``n`` None: floats) or of ``n`` runs at once ((n,) arrays), over lane parts.
 
-    ``world`` is what the camera is handed (the world object; its lane form is taken for the poses and the
-    integration), ``camera``/``estimator``/``controller``/``pan`` have lane methods (:mod:`tfservo.parts.lanes`;
+    ``world`` is what the camera is handed (the world object), ``world_lanes`` its lane form for the poses and
+    the integration (default: :func:`tfservo.parts.lanes.world_lanes`), ``camera``/``estimator``/``controller``/``pan`` have lane methods (:mod:`tfservo.parts.lanes`;
     ``oracle``: the estimator is handed the true g). ``on_lost`` is ``fail`` | ``hold`` | ``stop`` with the
     ``search_rate`` [rad/s] of ``stop`` and the principal column ``cx`` [px]; ``lowpass`` a
     :class:`tfservo.parts.camera.LowPass` or None. ``on_frame(t, frame)`` is called with each frame (a single
@@ -61,6 +61,7 @@ class Loop:
         self,
         *,
         world: Any,
+        world_lanes: Any = None,
         camera: Any,
         estimator: Any,
         controller: Any,
@@ -83,7 +84,7 @@ class Loop:
     ) -> None:
         self.o = kernels.SCALAR if n is None else kernels.VECTOR
         self.world, self.camera, self.estimator = world, camera, estimator
-        self.wl = lanes.scalar_lanes(world, "lane_advance", "advance", lanes.ScalarWorld)
+        self.wl = world_lanes if world_lanes is not None else lanes.world_lanes(world)
         self.controller, self.pan, self.motion = controller, pan, motion
         self.dt, self.n_steps, self.cam_period = dt, n_steps, 1.0 / camera_rate_hz
         self.max_lost_s, self.feedforward, self.oracle, self.lowpass = max_lost_s, feedforward, oracle, lowpass

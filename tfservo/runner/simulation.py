@@ -267,6 +267,8 @@ class Simulation:
         self.loop: Loop | None = None  #: the control step (:class:`tfservo.runner.loop.Loop`), from :meth:`start`
         self._warnings: dict[str, int] = {}
         self._rows: list[tuple[float, ...]] = []  # rows not yet added to the running metrics
+        self._metrics_from_trajectory = False  # the trajectory holds every row: the metrics read them there
+        self._unfed = 0  # the trajectory's last rows not yet added to the running metrics
         self._step_watchers: list[Observer] = []
         self._frame_watchers: list[Observer] = []
         self._started = False
@@ -311,6 +313,7 @@ class Simulation:
             n = min(self.n_steps + 1, self.trajectory_max_rows, _PREALLOCATE_ROWS)
             self.trajectory = Trajectory(n, max_rows=self.trajectory_max_rows)
         self.loop = self._make_loop()
+        self._metrics_from_trajectory = self.trajectory.max_rows is None and not len(self.trajectory)
         mo = self.metrics_observer
         self._step_watchers = [o for o in self.observers if o is not mo and _overrides(o, "on_step")]
         self._frame_watchers = [o for o in self.observers if o is not mo and _overrides(o, "on_frame")]
@@ -327,10 +330,10 @@ class Simulation:
         oracle = isinstance(est, OracleEstimator)  # a runtime protocol check: once, not per step
         if not oracle:
             est = lanes.scalar_lanes(est, "lane_estimate", "estimate", _scalar_estimator)
-        world = hook("world", self.world)
         scn, lost = self.scenario, self.on_lost
         return Loop(
-            world=world,
+            world=self.world,
+            world_lanes=hook("world", lanes.world_lanes(self.world)),
             camera=hook("camera", lanes.scalar_lanes(self.camera, "lane_frame", "measure", lanes.ScalarCamera)),
             estimator=hook("estimator", est),
             controller=hook(
@@ -377,10 +380,14 @@ class Simulation:
         i = self.i
         row, frame, sat = loop.compute(i)
         self.trajectory.append(row)
-        rows = self._rows
-        rows.append(row)
-        if len(rows) >= _METRICS_BLOCK:
-            self._flush_metrics()
+        if self._metrics_from_trajectory:  # it holds every row: the metrics read them there, in blocks
+            self._unfed += 1
+            if self._unfed >= _METRICS_BLOCK:
+                self._flush_metrics()
+        else:
+            self._rows.append(row)
+            if len(self._rows) >= _METRICS_BLOCK:
+                self._flush_metrics()
         step = None
         if want_step or self._step_watchers:
             step = self._make_step(i, row, frame, sat)
@@ -419,9 +426,14 @@ class Simulation:
         self._check_warnings(t)
 
     def _flush_metrics(self) -> None:
-        """Add the rows kept since the last flush to the running metrics (one numpy pass per block)."""
-        if self._rows:
-            running = self.metrics_observer.running
+        """Add the rows since the last flush to the running metrics (one numpy pass per block)."""
+        running = self.metrics_observer.running
+        if self._metrics_from_trajectory:
+            if self._unfed and running is not None:
+                block = self.trajectory.array()[-self._unfed :]
+                running.update({c: block[:, j] for j, c in enumerate(COLUMNS)})
+            self._unfed = 0
+        elif self._rows:
             if running is not None:
                 block = np.array(self._rows, dtype=float)
                 running.update({c: block[:, j] for j, c in enumerate(COLUMNS)})

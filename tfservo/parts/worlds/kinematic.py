@@ -34,6 +34,7 @@ class KinematicWorld:
         self.t = 0.0
         self._g_om: kernels.G = (0.0, 0.0, 0.0)
         self._g_or = np.zeros(3)
+        self._g_or_t: kernels.G = (0.0, 0.0, 0.0)  # the same as floats
         self._xi = 0.0
         self._cmd = (0.0, 0.0, 0.0)
         self._g_tr = (float(geom.g_tr[0]), float(geom.g_tr[1]), float(geom.g_tr[2]))
@@ -47,6 +48,7 @@ class KinematicWorld:
         """Place the reference F_r and the robot F_m (poses in F_o), the pan angle xi [rad]; t = 0."""
         self.t = 0.0
         self._g_or = se2.as_g(g_or).copy()
+        self._g_or_t = tuple(self._g_or.tolist())  # type: ignore[assignment]
         self._g_om = self._floats(g_om)
         self._xi = float(xi)
         self._cmd = (0.0, 0.0, 0.0)
@@ -66,7 +68,7 @@ class KinematicWorld:
         w0 = parts[0]
         out = cls(w0.geom, w0.motion)
         out._o = kernels.VECTOR
-        out.t, out._g_or = w0.t, w0._g_or.copy()
+        out.t, out._g_or, out._g_or_t = w0.t, w0._g_or.copy(), w0._g_or_t
         out._g_om = tuple(np.array([p._g_om[j] for p in parts], dtype=float)[index] for j in range(3))  # type: ignore[assignment]
         out._xi = np.array([p._xi for p in parts], dtype=float)[index]  # type: ignore[assignment]
         return out
@@ -78,14 +80,12 @@ class KinematicWorld:
 
     def lane_pose(self) -> tuple[kernels.G, kernels.G, kernels.Num]:
         """(g_or, g_om, xi) on lanes (g_or, shared, as floats)."""
-        g_or = self._g_or
-        return (float(g_or[0]), float(g_or[1]), float(g_or[2])), self._g_om, self._xi
+        return self._g_or_t, self._g_om, self._xi
 
     def lane_g_ts(self) -> kernels.G:
         """The true camera pose in the target frame on lanes: g_ts = g_tr g_rm g_ms(xi)."""
         o = self._o
-        g_or = self._g_or
-        g = kernels.between(o, (float(g_or[0]), float(g_or[1]), float(g_or[2])), self._g_om)
+        g = kernels.between(o, self._g_or_t, self._g_om)
         return kernels.g_ts(o, self._g_tr, g, self.geom.d, self.geom.lateral, self._xi)
 
     def lane_advance(self, v1: kernels.Num, v2: kernels.Num, v_xi: kernels.Num, dt: float) -> None:
@@ -94,6 +94,7 @@ class KinematicWorld:
         o = self._o
         self._g_om = kernels.compose(o, self._g_om, kernels.exp(o, dt * v1, 0.0, dt * v2))
         self._g_or = self.motion.integrate(self._g_or, self.t, dt)
+        self._g_or_t = tuple(self._g_or.tolist())  # type: ignore[assignment]
         self._xi = self._xi + v_xi * dt
         self.t += dt
 
