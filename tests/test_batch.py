@@ -9,11 +9,7 @@ from conftest import SCENARIOS, assert_close, run
 from tfservo.laws import kernels, sensor
 from tfservo.runner import batch, scenario
 
-KINEMATIC = sorted(
-    p.stem
-    for p in SCENARIOS.glob("*.yaml")
-    if (scn := scenario.load(p)).backend == "kinematic" and not scn.faults.active  # faults run one by one
-)
+KINEMATIC = sorted(p.stem for p in SCENARIOS.glob("*.yaml") if scenario.load(p).backend == "kinematic")
 SKIP_KEYS = {"wall_s", "real_time_factor", "events"}
 # eps = 0.05 started 1.3 from the reference (member 2): the law turns alpha by up to ~2 rad a step in the transient,
 # and numpy's and math's sin/cos differ in the last ulp: the two paths part by ~2e-12 over the 3000 steps.
@@ -32,11 +28,12 @@ def _numbers(m, prefix=""):
         yield prefix, m
 
 
-def _assert_members_equal_single_runs(res, load, g0, tol, what):
-    """Each member k of ``res`` equals the single run of ``load(g0[k])``: errors, trajectory, every metric."""
+def _assert_members_equal_single_runs(res, load, g0, tol, what, seeds=None):
+    """Each member k of ``res`` equals the single run of ``load(g0[k])`` (``load(g0[k], seeds[k])`` with seeds):
+    errors, trajectory, every metric."""
     singles = []
     for k, g in enumerate(g0):
-        single = run(load(g))
+        single = run(load(g) if seeds is None else load(g, seeds[k]))
         singles.append(single)
         assert res.errors[k] == single.error, what
         b, s = res.trajectory(k), single.trajectory
@@ -156,13 +153,113 @@ def test_failed_members_stop_like_single_runs():
     assert res.n_rows[1] == 0 and res.n_rows[0] == 301
 
 
+#: Every fault and every on_lost policy, batched against single runs: (scenario, overrides). The estimators
+#: (model_free, model_based, true), the pan (track, fixed), the feed-forward (on, off) and the low-pass vary
+#: across the cases; members 0 and 1 share seed 0 (one fault stream), member 2 has seed 5 (another).
+FAULTS = {
+    "noise_px": ("fig4_pan_fixed_target", ["faults.noise_px=0.5"]),
+    "dropout+fail": ("fig4_pan_fixed_target", ["faults.dropout=0.2", "estimator.kind=model_based"]),
+    "dropout+hold": ("fig5_pan_moving_target", ["faults.dropout=0.2", "faults.on_lost=hold"]),
+    "dropout+stop": ("fig5_pan_moving_target", ["faults.dropout=0.3", "faults.on_lost=stop"]),
+    "stop+fixed_pan+true": (
+        "fig3_fixed_pan_fixed_target",
+        ["faults.dropout=0.3", "faults.on_lost=stop", "estimator.kind=true"],
+    ),
+    "latency+ff+true": ("ideal_true_moving_target_ff", ["faults.latency_frames=3", "faults.dropout=0.1"]),
+    "wheel_scale+model_based+ff": (
+        "fig5_pan_moving_target",
+        ["faults.wheel_scale=1.1", "estimator.kind=model_based", "controller.feedforward=true"],
+    ),
+    "pan_backlash": ("fig4_pan_fixed_target", ["faults.pan_backlash=0.05"]),
+    "occluder+hold": (
+        "fig4_pan_fixed_target",
+        ["faults.occluders=[{t0: 2, t1: 4, columns: [-100, 0], to_columns: [640, 740], rows: [0, 480]}]",
+         "faults.on_lost=hold"],
+    ),  # fmt: skip
+    "lowpass+dropout+hold": (
+        "fig4_pan_fixed_target",
+        ["camera.lowpass_hz=1.0", "camera.noise_px=0.3", "faults.dropout=0.2", "faults.on_lost=hold"],
+    ),
+    "max_lost_s": ("fig4_pan_fixed_target", ["faults.dropout=0.7", "faults.on_lost=stop", "camera.max_lost_s=0.5"]),
+    "moderate_faults": ("fig5_moderate_faults", []),
+}
+
+
+@pytest.mark.parametrize("case", FAULTS)
+def test_faults_and_lost_policies_batch_equal_single_runs(case):
+    """Each fault and each on_lost policy runs batched, member by member as its single run (1e-12): the same
+    fault draws (the member's seed), the same lost frames, held estimates, stops and searches, failures."""
+    name, extra = FAULTS[case]
+    overrides = ["duration=10", "recording.figure=false", *extra]
+    scn = scenario.load(SCENARIOS / f"{name}.yaml", overrides=overrides)
+    g0 = np.array([scn.robot.initial_error, [-0.8, -0.4, -0.2], [-1.2, 0.3, 0.5]])
+    seeds = [0, 0, 5]
+    res = batch.run_batch(scn, g0, seeds=seeds, max_rows=None)
+
+    def load(g, seed):
+        return scenario.load(
+            SCENARIOS / f"{name}.yaml", overrides=[*overrides, f"robot.initial_error={g.tolist()}", f"seed={seed}"]
+        )
+
+    singles = _assert_members_equal_single_runs(res, load, g0, 1e-12, case, seeds)
+    lost = [s.metrics["detections_lost"] for s in singles]
+    if "dropout" in case or "occluder" in case or case == "max_lost_s":
+        assert all(n > 0 for n in lost), lost  # the fault acted
+    if case == "max_lost_s":
+        assert any(s.error is not None for s in singles)  # the target lost too long fails a member
+    if "stop" in case:  # the platform stopped while lost
+        v = res.trajectory(0)
+        assert np.any((v["v1"] == 0.0) & (v["v2"] == 0.0))
+
+
+def test_decimated_rows_are_the_single_runs_rows():
+    """A batch keeps max_rows rows per member, evenly spaced (the metrics see every step): each is the single
+    run's row at that step."""
+    scn = scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=["duration=10", "recording.figure=false"])
+    g0 = np.array([scn.robot.initial_error, [-1.0, 0.6, 1.6]])  # the second fails at once
+    res = batch.run_batch(scn, g0, max_rows=40)
+    single = run(scn).trajectory.array()
+    assert 20 <= len(res.row_steps) <= 40 and res.row_steps[0] == 0
+    assert np.all(np.diff(res.row_steps) == res.row_steps[1])  # evenly spaced
+    assert_close(res.trajectory(0).array(), single[res.row_steps], 1e-12)
+    assert len(res.trajectory(1)) == 0 and res.n_rows[0] == len(single)
+    full = batch.run_batch(scn, g0[:1], max_rows=None)
+    assert res.metrics[0]["max_norm_g_after"] == full.metrics[0]["max_norm_g_after"]
+
+
 def test_unsupported_parts_are_named():
-    with pytest.raises(batch.BatchUnsupported, match="backend"):
+    """A part that cannot run batched says so itself (no ``batched`` classmethod): check_supported names it,
+    without building anything; one that declares it is batched."""
+    with pytest.raises(batch.BatchUnsupported, match="backend: the world 'mujoco' .*one at a time"):
         batch.run_batch(scenario.load(SCENARIOS / "mujoco_fig4_pan_fixed_target.yaml"), [[0, 0, 0]])
     fig4 = scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml")
-    custom = fig4.model_copy(update={"estimator": fig4.estimator.model_copy(update={"kind": "lagged"})})
-    with pytest.raises(batch.BatchUnsupported, match="estimator.kind: the batched path has model_free, model_based"):
-        batch.run_batch(custom, [[0, 0, 0]])  # a registered estimator of unknown structure
+
+    class Scalar:  # a user's estimator: estimate() only
+        def __init__(self, ctx):
+            pass
+
+        def estimate(self, s, xi):
+            return np.zeros(3)
+
+    class Lanes(Scalar):  # the same, declaring a batched form
+        @classmethod
+        def batched(cls, parts, index):
+            return parts[0]
+
+    tfservo_registry = batch.REGISTRY
+    tfservo_registry.register("estimator", "scalar_only", Scalar)
+    tfservo_registry.register("estimator", "with_lanes", Lanes)
+    try:
+        for kind, ok in (("scalar_only", False), ("with_lanes", True), ("nowhere", False)):
+            scn = fig4.model_copy(update={"estimator": fig4.estimator.model_copy(update={"kind": kind})})
+            if ok:
+                batch.check_supported(scn)
+            else:
+                with pytest.raises(batch.BatchUnsupported, match="estimator.kind"):
+                    batch.check_supported(scn)
+    finally:
+        tfservo_registry.unregister("estimator", "scalar_only")
+        tfservo_registry.unregister("estimator", "with_lanes")
 
 
 GEOMS = [sensor.Geometry(), sensor.Geometry(0.3, 0.2, (-2.0, 0.4, 0.3), 0.45, 0.07)]  # lateral mount, turned g_tr

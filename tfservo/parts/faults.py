@@ -165,7 +165,7 @@ class FaultyCamera:
         """N lanes: the inner cameras batched, each lane's faults drawn from its member's generator."""
         inner = type(parts[0].inner)
         if not lanes.batchable(inner):
-            raise TypeError(f"camera {inner.__name__} has no batched form")
+            raise lanes.NotBatchable(f"the camera {inner.__name__} runs one at a time (no batched form)")
         p = parts[0]
         batched_inner = inner.batched([q.inner for q in parts], index)  # type: ignore[attr-defined]
         out = cls(batched_inner, p.faults, p.fault_rng, 1.0 / p.period, p.intr, p.units)
@@ -222,7 +222,8 @@ class FaultyWorld:
         self.inner, self.faults = inner, faults
         #: the scale this wrapper puts on (v1, v2): ``faults.wheel_scale``, or 1 where the world models it itself
         self.wheel_scale = faults.wheel_scale if wheel_scale is None else float(wheel_scale)
-        self._xi_motor: Any = float(inner.xi())
+        xi = inner.xi()
+        self._xi_motor: Any = float(xi) if np.ndim(xi) == 0 else np.array(xi, dtype=float)
         self._cmd = (0.0, 0.0, 0.0)
         self._o = kernels.SCALAR
         self._inner_lanes: Any = lanes.scalar_lanes(inner, "lane_advance", "advance", lanes.ScalarWorld)
@@ -237,7 +238,7 @@ class FaultyWorld:
         """N lanes: the inner worlds batched, a pan motor per lane."""
         inner = type(parts[0].inner)
         if not lanes.batchable(inner):
-            raise TypeError(f"world {inner.__name__} has no batched form")
+            raise lanes.NotBatchable(f"the world {inner.__name__} runs one at a time (no batched form)")
         out = cls(inner.batched([q.inner for q in parts], index), parts[0].faults, parts[0].wheel_scale)  # type: ignore[attr-defined]
         out._o = kernels.VECTOR
         out._xi_motor = np.array([q._xi_motor for q in parts], dtype=float)[index]

@@ -36,6 +36,10 @@ Num = kernels.Num
 NAN = math.nan
 
 
+class NotBatchable(TypeError):
+    """A part (a wrapper's inner part) has no batched form."""
+
+
 def lmin(o: kernels.Ops, a: Num, b: Num) -> Num:
     """Python's ``min(a, b)`` on lanes (a where b is not smaller)."""
     return o.where(b < a, b, a)

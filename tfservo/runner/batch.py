@@ -190,7 +190,7 @@ def _batched(role: str, parts: Sequence[Any], index: np.ndarray) -> Any:
         raise BatchUnsupported(f"{role}: {cls.__name__} runs one at a time (no batched form)")
     try:
         return cls.batched(parts, index)  # type: ignore[attr-defined]
-    except TypeError as e:  # a wrapper (faults) whose inner part has no batched form
+    except lanes.NotBatchable as e:  # a wrapper (faults) whose inner part has no batched form
         raise BatchUnsupported(f"{role}: {e}") from None
 
 

@@ -49,8 +49,9 @@ class Loop:
     """The control step of one run (``n`` None: floats) or of ``n`` runs at once ((n,) arrays), over lane parts.
 
     ``world`` is what the camera is handed (the world object), ``world_lanes`` its lane form for the poses and
-    the integration (default: :func:`tfservo.parts.lanes.world_lanes`), ``camera``/``estimator``/``controller``/``pan`` have lane methods (:mod:`tfservo.parts.lanes`;
-    ``oracle``: the estimator is handed the true g). ``on_lost`` is ``fail`` | ``hold`` | ``stop`` with the
+    the integration (default: :func:`tfservo.parts.lanes.world_lanes`); ``camera``, ``estimator``,
+    ``controller``, ``pan`` have lane methods (:mod:`tfservo.parts.lanes`; ``oracle``: the estimator is handed
+    the true g). ``on_lost`` is ``fail`` | ``hold`` | ``stop`` with the
     ``search_rate`` [rad/s] of ``stop`` and the principal column ``cx`` [px]; ``lowpass`` a
     :class:`tfservo.parts.camera.LowPass` or None. ``on_frame(t, frame)`` is called with each frame (a single
     run's observers), ``event(t, level, text)`` with each event; ``segments`` are the (t0, text) of the c_r
@@ -130,16 +131,19 @@ class Loop:
             self.next_frame_t += self.cam_period
             frame = self._frame(t)
         s = self.s_held
-        lost = self.lost
-        hold = lost if self.holds else False  # hold, stop: the last estimate
-        stop = lost if self.stops else False
+        alive = self.alive
+        hold = stop = run = False  # on_lost: hold, stop keep the last estimate where the target is lost
+        if self.holds:
+            hold = self.lost
+            stop = hold if self.stops else False
+            run = lanes.lnot(o, stop)
 
         # estimate: eq. (15) or (14), or the truth for an oracle
         g_hat = self.g_hat
         if self.oracle:
             g_hat = lanes.select(o, hold, g_hat, g)
         else:
-            active = self.alive & lanes.lnot(o, hold)
+            active = alive & lanes.lnot(o, hold) if self.holds else alive
             if o.any(active):
                 g_new, ok = self.estimator.lane_estimate(s, xi, active)
                 g_hat = lanes.select(o, active & ok, g_new, g_hat)
@@ -157,13 +161,13 @@ class Loop:
         if self.feedforward:
             c = self.motion.c_r(t)
             c_r = (float(c[0]), float(c[1]), float(c[2]))
-        v1, v2, z, alpha, sat = self.controller.lane_step(g_hat, c_r, dt, lanes.lnot(o, stop))
+        v1, v2, z, alpha, sat = self.controller.lane_step(g_hat, c_r, dt, run if self.holds else True)
         if self.stops and o.any(stop):
             v1, v2 = o.where(stop, 0.0, v1), o.where(stop, 0.0, v2)
             z, alpha = lanes.select(o, stop, self.z_hat, z), o.where(stop, self.alpha, alpha)
             sat = sat & lanes.lnot(o, stop)
         self.z_hat, self.alpha = z, alpha
-        self.saturated_steps = self.saturated_steps + (self.alive & sat)
+        self.saturated_steps = self.saturated_steps + (alive & sat)
         if self.event is not None and sat != self._saturated:
             self._saturation_event(t, sat)
 
@@ -228,13 +232,14 @@ class Loop:
         if self.event is not None:
             self._loss_events(t, all_ok, n_valid)
 
-        def n_valid_k(k: int) -> int:
-            return int(n_valid if o is kernels.SCALAR else n_valid[k])
-
         if o.any(lost):
             self.lost_frames = self.lost_frames + (self.alive & lost)
             never = self.alive & lanes.lnot(o, self.has_s)
             if o.any(never):
+
+                def n_valid_k(k: int) -> int:
+                    return int(n_valid if o is kernels.SCALAR else n_valid[k])
+
                 self._fail(
                     never, lambda k: f"target not fully visible in the first camera frame ({n_valid_k(k)}/3 points)"
                 )  # noqa: E501
