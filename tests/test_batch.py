@@ -173,8 +173,10 @@ FAULTS = {
     "pan_backlash": ("fig4_pan_fixed_target", ["faults.pan_backlash=0.05"]),
     "occluder+hold": (
         "fig4_pan_fixed_target",
-        ["faults.occluders=[{t0: 2, t1: 4, columns: [-100, 0], to_columns: [640, 740], rows: [0, 480]}]",
-         "faults.on_lost=hold"],
+        [
+            "faults.occluders=[{t0: 2, t1: 4, columns: [-100, 0], to_columns: [640, 740], rows: [0, 480]}]",
+            "faults.on_lost=hold",
+        ],
     ),  # fmt: skip
     "lowpass+dropout+hold": (
         "fig4_pan_fixed_target",

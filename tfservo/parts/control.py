@@ -132,7 +132,7 @@ class TFController:
         p = parts[0]
         out = cls(p.tf, p.K, 0.0, p.saturation)
         out._o = kernels.VECTOR
-        out.alpha = np.array([q.alpha for q in parts], dtype=float)[index]  # type: ignore[assignment]
+        out.alpha = np.array([q.alpha for q in parts], dtype=float)[index]
         return out
 
     def lane_step(self, g_hat: kernels.GLike, c_r: kernels.GLike | None, dt: float, run: Any) -> tuple[Any, ...]:
@@ -171,7 +171,7 @@ class PanTracker:
         p = parts[0]
         k_s = np.array([q.k_s for q in parts], dtype=float)[index]
         s_m = np.array([q.s_m_star for q in parts], dtype=float)[index]
-        return cls(p.mode, k_s, s_m, p.xi_star)  # type: ignore[arg-type]
+        return cls(p.mode, k_s, s_m, p.xi_star)
 
     def lane_step(self, s: kernels.GLike, xi: kernels.Num, v2: kernels.Num) -> kernels.Num:
         """Eq. (23) on lanes: v_xi = k_s (m - m*) - v2 (``track``), 0 (``fixed``)."""

@@ -151,15 +151,16 @@ class ModelBasedEstimator:
             s = [(cx - s_j) / fx for s_j in s]
         g0 = self.g_prev
         if o is kernels.SCALAR:
-            g, ok = self.invert(np.array(s), xi, g0)
+            g_a, ok = self.invert(np.array(s), xi, g0)
             if ok:
-                self.g_prev = g
-            return tuple(g.tolist()), ok
+                self.g_prev = g_a
+            x, y, th = g_a.tolist()
+            return (x, y, th), ok
         g_prev = (g0[0], g0[1], g0[2])
         g_new, ok = kernels.model_based(o, self._model, s, xi, g_prev, self.max_iter, self.tol, active)
         g = lanes.select(o, ok, g_new, g_prev)
         self.g_prev = np.array(g)
-        return g, ok
+        return (g[0], g[1], g[2]), ok
 
 
 def model_geometry(ctx: BuildContext) -> tuple[sensor.Geometry, sensor.Intrinsics]:

@@ -189,7 +189,7 @@ def _batched(role: str, parts: Sequence[Any], index: np.ndarray) -> Any:
     if not lanes.batchable(cls):
         raise BatchUnsupported(f"{role}: {cls.__name__} runs one at a time (no batched form)")
     try:
-        return cls.batched(parts, index)  # type: ignore[attr-defined]
+        return cls.batched(parts, index)
     except lanes.NotBatchable as e:  # a wrapper (faults) whose inner part has no batched form
         raise BatchUnsupported(f"{role}: {e}") from None
 
@@ -241,7 +241,9 @@ class _Rows:
         self.running = (
             [
                 metrics.RunningMetrics(
-                    eps_f=sim.theory["eps_f"], motion=sim.motion, duration=scn.duration,
+                    eps_f=sim.theory["eps_f"],
+                    motion=sim.motion,
+                    duration=scn.duration,
                     t_settle=metrics.settle_time(scn),
                 )  # fmt: skip
                 for _ in range(n)

@@ -48,7 +48,7 @@ class KinematicWorld:
         """Place the reference F_r and the robot F_m (poses in F_o), the pan angle xi [rad]; t = 0."""
         self.t = 0.0
         self._g_or = se2.as_g(g_or).copy()
-        self._g_or_t = tuple(self._g_or.tolist())  # type: ignore[assignment]
+        self._g_or_t = self._floats(self._g_or)
         self._g_om = self._floats(g_om)
         self._xi = float(xi)
         self._cmd = (0.0, 0.0, 0.0)
@@ -69,8 +69,8 @@ class KinematicWorld:
         out = cls(w0.geom, w0.motion)
         out._o = kernels.VECTOR
         out.t, out._g_or, out._g_or_t = w0.t, w0._g_or.copy(), w0._g_or_t
-        out._g_om = tuple(np.array([p._g_om[j] for p in parts], dtype=float)[index] for j in range(3))  # type: ignore[assignment]
-        out._xi = np.array([p._xi for p in parts], dtype=float)[index]  # type: ignore[assignment]
+        out._g_om = tuple(np.array([p._g_om[j] for p in parts], dtype=float)[index] for j in range(3))
+        out._xi = np.array([p._xi for p in parts], dtype=float)[index]
         return out
 
     def reset_lanes(self, g_om: kernels.GLike, xi: kernels.Num) -> None:
@@ -94,7 +94,8 @@ class KinematicWorld:
         o = self._o
         self._g_om = kernels.compose(o, self._g_om, kernels.exp(o, dt * v1, 0.0, dt * v2))
         self._g_or = self.motion.integrate(self._g_or, self.t, dt)
-        self._g_or_t = tuple(self._g_or.tolist())  # type: ignore[assignment]
+        x, y, th = self._g_or.tolist()
+        self._g_or_t = (x, y, th)
         self._xi = self._xi + v_xi * dt
         self.t += dt
 
