@@ -322,26 +322,13 @@ class FaultyWorld:
 
 @dataclass
 class LostPolicy:
-    """What the loop does while the target is lost (``faults.on_lost``, module docstring).
-
-    :meth:`observe` takes each frame and remembers on which side of the image the target was last seen: +1 left
-    (the pan turns counter-clockwise, positive v_xi, toward it), -1 right.
-    """
+    """What the loop does while the target is lost (``faults.on_lost``, module docstring); the loop
+    (:class:`tfservo.runner.loop.Loop`) keeps, per run, the side of the image where the target was last seen
+    (:func:`last_side`) and under ``stop`` pans toward it at ``search_rate``."""
 
     policy: str  #: ``fail`` | ``hold`` | ``stop``
-    search_rate: float  #: pan rate of ``stop`` [rad/s]
+    search_rate: float  #: pan rate of ``stop`` [rad/s] (0 with a fixed pan)
     cx: float  #: principal point column [px]: left of it is +1
-    last_side: float = 1.0  #: +1 left, -1 right, of the latest frame with a valid point
-
-    def observe(self, meas: Measurement) -> None:
-        """Update the last side from a frame's valid points (their mean column, :func:`last_side`)."""
-        valid = [bool(x) for x in meas.valid]
-        self.last_side = last_side(kernels.SCALAR, meas.px[:, 0].tolist(), valid, self.cx, self.last_side)
-
-    @property
-    def search_v_xi(self) -> float:
-        """The pan rate [rad/s] of the ``stop`` search: toward the last side seen."""
-        return self.last_side * self.search_rate
 
 
 def last_side(o: kernels.Ops, u: Sequence[Any], valid: Sequence[Any], cx: float, prev: Any) -> Any:

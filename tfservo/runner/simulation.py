@@ -37,7 +37,7 @@ from tfservo.runner.trajectory import COLUMNS, Trajectory, csv_header, format_ro
 _PREALLOCATE_ROWS = 1 << 16
 
 #: Rows added to the running metrics at a time (one numpy pass per block).
-_METRICS_BLOCK = 1024
+_METRICS_BLOCK = 4096
 
 
 def _scalar_estimator(est: Any) -> lanes.ScalarEstimator:
