@@ -54,3 +54,32 @@ def test_the_guard_normalizes_by_the_machine_speed():
     assert wall.normalized() == 4.0 and wall.meets(1.0, normalized=True)
     eff = _case(metric="efficiency", extra={"efficiency": 0.7}, target_value=0.8, speed=0.5 * bench.REFERENCE_SPEED)
     assert eff.normalized() == 0.7
+
+
+def test_the_batch_floor_runs_the_same_steps():
+    """The batch's floor (bare vectorised kernels) integrates the same closed loops as the batch: its last rows
+    are the batch members' last rows (the floor's 26 columns)."""
+    from tfservo.runner.batch import run_batch
+
+    scn = tfservo.load_scenario(SCENARIOS / "fig5_pan_moving_target.yaml", ["duration=3", "recording.figure=false"])
+    g0 = np.array([[-1.0, 0.6, 0.3], [-0.8, -0.4, -0.2]])
+    sim = tfservo.build(scn, log=lambda s: None)
+    wall, block = bench._batch_floor_run(sim, g0, block=16)
+    res = run_batch(scn, g0, max_rows=None)
+    steps = sim.n_steps + 1
+    last = block[[(steps - 1 - j) % 16 for j in range(3)][::-1]]  # the floor's last 3 steps, in order
+    assert wall > 0 and np.abs(last - res.rows[steps - 3 : steps, :26]).max() < 1e-12
+
+
+def test_stage_timing_wraps_the_parts():
+    """The bench times the parts from outside (the loop has no timing): each stage of a kinematic run is charged,
+    the stages add up to the run's wall time, and the run is the same as an untimed one."""
+    scn = tfservo.load_scenario(SCENARIOS / "fig5_pan_moving_target.yaml", ["duration=3", "recording.figure=false"])
+    wall, (res, sim) = bench._timed_sim(scn)
+    sec = sim.clock.seconds
+    for stage in ("physics", "sensor", "estimation", "control", "bookkeeping"):
+        assert sec[stage] > 0, stage
+    assert sec["rendering"] == sec["detection"] == 0.0
+    assert abs(sum(sec.values()) - wall) < 1e-9
+    plain = tfservo.build(scn, log=lambda s: None).run()
+    assert np.array_equal(res.trajectory.array(), plain.trajectory.array())

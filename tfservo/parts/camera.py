@@ -127,22 +127,28 @@ class ProjectionCamera(_Camera):
         detected."""
         o = self._o
         fx, cx, cy = self._fx, self._cx, self._cy
-        lim, nan, scalar = self._limits, math.nan, o is kernels.SCALAR
-        u_true, ok = [], []
-        for X, Y in kernels.points_in_camera(o, lanes.g_ts_of(world), self._points):
-            if scalar:  # floats divide by zero with an error, arrays with inf
-                u_true.append(cx - fx * (Y / X if X != 0.0 else math.copysign(math.inf, Y)))
-                ok.append(bool(kernels.marker_detected(o, X, Y, *lim)))
-            else:
-                u_true.append(cx - fx * (Y / X))
-                ok.append(kernels.marker_detected(o, X, Y, *lim))
+        lim, nan = self._limits, math.nan
+        (X0, Y0), (X1, Y1), (X2, Y2) = kernels.points_in_camera(o, lanes.g_ts_of(world), self._points)
+        if o is kernels.SCALAR:  # floats divide by zero with an error (arrays give inf)
+            inf, sign = math.inf, math.copysign
+            u_true = [
+                cx - fx * (Y0 / X0 if X0 != 0.0 else sign(inf, Y0)),
+                cx - fx * (Y1 / X1 if X1 != 0.0 else sign(inf, Y1)),
+                cx - fx * (Y2 / X2 if X2 != 0.0 else sign(inf, Y2)),
+            ]
+        else:
+            u_true = [cx - fx * (Y0 / X0), cx - fx * (Y1 / X1), cx - fx * (Y2 / X2)]
+        detected = kernels.marker_detected
+        ok = [detected(o, X0, Y0, *lim), detected(o, X1, Y1, *lim), detected(o, X2, Y2, *lim)]
         u = u_true
         if self.noise_px > 0:
             n = self._noise.normal(self.noise_px)
             u = [u_true[0] + n[0], u_true[1] + n[1], u_true[2] + n[2]]
-        u = [o.where(ok[j], u[j], nan) for j in range(3)]
-        v = [o.where(ok[j], cy, nan) for j in range(3)]
-        return lanes.Frame(lanes.to_units(o, u, self.units, cx, fx), u, v, ok, u_true)
+        where, ok0, ok1, ok2 = o.where, ok[0], ok[1], ok[2]
+        u = [where(ok0, u[0], nan), where(ok1, u[1], nan), where(ok2, u[2], nan)]
+        v = [where(ok0, cy, nan), where(ok1, cy, nan), where(ok2, cy, nan)]
+        s = u if self.units == "pixels" else [(cx - u[0]) / fx, (cx - u[1]) / fx, (cx - u[2]) / fx]
+        return lanes.Frame(s, u, v, ok, u_true)
 
 
 @dataclass

@@ -267,10 +267,10 @@ class FaultyWorld:
         """:meth:`lane_advance` with the held commands."""
         self.lane_advance(*self._cmd, dt)
 
-    def lane_pose(self) -> tuple[Any, Any, Any]:
+    def lane_pose(self) -> tuple[Any, Any, Any, Any]:
         """The inner world's poses; xi is the pan motor's angle (what the robot measures)."""
-        g_or, g_om, _ = self._inner_lanes.lane_pose()
-        return g_or, g_om, self._xi_motor
+        g_or, g_om, _, g = self._inner_lanes.lane_pose()
+        return g_or, g_om, self._xi_motor, g
 
     def lane_g_ts(self) -> Any:
         """The inner world's true camera pose (its pan joint: the camera)."""

@@ -6,7 +6,8 @@ numpy arrays of shape (N,) for a batch of N runs (:data:`kernels.VECTOR`). Each 
 ordinary methods (``World.apply``, ``Camera.measure``, ...), the same behaviour on lanes:
 
 ============  ==============================================================================================
-world         ``lane_pose() -> (g_or, g_om, xi)``, ``lane_g_ts() -> g_ts``, ``lane_advance(v1, v2, v_xi, dt)``
+world         ``lane_pose() -> (g_or, g_om, xi, g)`` (g = g_or^-1 g_om), ``lane_g_ts() -> g_ts``,
+              ``lane_advance(v1, v2, v_xi, dt)``
 camera        ``lane_frame(world) -> Frame`` (signal, pixel columns and rows, validity per point)
 estimator     ``lane_estimate(s, xi, active) -> (g_hat, ok)`` (members where ``active`` is false are not solved)
               or, an oracle, ``oracle = True`` (the loop hands it the true g)
@@ -135,9 +136,10 @@ class ScalarWorld:
     def __init__(self, world: Any) -> None:
         self.world = world
 
-    def lane_pose(self) -> tuple[Any, Any, float]:
+    def lane_pose(self) -> tuple[Any, Any, float, Any]:
         w = self.world
-        return w.g_or().tolist(), w.g_om().tolist(), w.xi()
+        g_or, g_om = w.g_or().tolist(), w.g_om().tolist()
+        return g_or, g_om, w.xi(), kernels.between(kernels.SCALAR, g_or, g_om)
 
     def lane_g_ts(self) -> Any:
         return self.world.g_ts().tolist()

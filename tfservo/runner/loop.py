@@ -124,8 +124,7 @@ class Loop:
         saturated); :meth:`advance` ends the step."""
         o, dt = self.o, self.dt
         t = i * dt
-        g_or, g_om, xi = self.wl.lane_pose()
-        g = kernels.between(o, g_or, g_om)
+        g_or, g_om, xi, g = self.wl.lane_pose()  # g = g_or^-1 g_om, the tracking error g_rm
         frame = None
         if t >= self.next_frame_t - 1e-9:  # a camera frame (the camera is sampled at camera.rate_hz)
             self.next_frame_t += self.cam_period

@@ -35,6 +35,7 @@ class KinematicWorld:
         self._g_om: kernels.G = (0.0, 0.0, 0.0)
         self._g_or = np.zeros(3)
         self._g_or_t: kernels.G = (0.0, 0.0, 0.0)  # the same as floats
+        self._g_cache: kernels.G | None = None  # g = g_or^-1 g_om of this state
         self._xi = 0.0
         self._cmd = (0.0, 0.0, 0.0)
         self._g_tr = (float(geom.g_tr[0]), float(geom.g_tr[1]), float(geom.g_tr[2]))
@@ -50,6 +51,7 @@ class KinematicWorld:
         self._g_or = se2.as_g(g_or).copy()
         self._g_or_t = self._floats(self._g_or)
         self._g_om = self._floats(g_om)
+        self._g_cache = None
         self._xi = float(xi)
         self._cmd = (0.0, 0.0, 0.0)
 
@@ -76,23 +78,30 @@ class KinematicWorld:
     def reset_lanes(self, g_om: kernels.GLike, xi: kernels.Num) -> None:
         """Place the robot of each lane (F_m in F_o) and its pan angle; the reference stays."""
         self._g_om = (g_om[0], g_om[1], g_om[2])
+        self._g_cache = None
         self._xi = xi
 
-    def lane_pose(self) -> tuple[kernels.G, kernels.G, kernels.Num]:
-        """(g_or, g_om, xi) on lanes (g_or, shared, as floats)."""
-        return self._g_or_t, self._g_om, self._xi
+    def lane_pose(self) -> tuple[kernels.G, kernels.G, kernels.Num, kernels.G]:
+        """(g_or, g_om, xi, g = g_or^-1 g_om) on lanes (g_or, shared, as floats)."""
+        return self._g_or_t, self._g_om, self._xi, self._g()
+
+    def _g(self) -> kernels.G:
+        """g = g_rm = g_or^-1 g_om, computed once per state."""
+        g = self._g_cache
+        if g is None:
+            g = self._g_cache = kernels.between(self._o, self._g_or_t, self._g_om)
+        return g
 
     def lane_g_ts(self) -> kernels.G:
         """The true camera pose in the target frame on lanes: g_ts = g_tr g_rm g_ms(xi)."""
-        o = self._o
-        g = kernels.between(o, self._g_or_t, self._g_om)
-        return kernels.g_ts(o, self._g_tr, g, self.geom.d, self.geom.lateral, self._xi)
+        return kernels.g_ts(self._o, self._g_tr, self._g(), self.geom.d, self.geom.lateral, self._xi)
 
     def lane_advance(self, v1: kernels.Num, v2: kernels.Num, v_xi: kernels.Num, dt: float) -> None:
         """Integrate dt [s] exactly under (v1, v2, v_xi), g_om <- g_om exp(dt C v) (eqs. 3-4); the reference
         follows c_r(t)."""
         o = self._o
         self._g_om = kernels.compose(o, self._g_om, kernels.exp(o, dt * v1, 0.0, dt * v2))
+        self._g_cache = None
         self._g_or = self.motion.integrate(self._g_or, self.t, dt)
         x, y, th = self._g_or.tolist()
         self._g_or_t = (x, y, th)
@@ -102,6 +111,7 @@ class KinematicWorld:
     def teleport(self, g_om: np.ndarray, xi: float) -> None:
         """Move the robot to g_om (in F_o) and the pan to xi [rad] instantly."""
         self._g_om = self._floats(g_om)
+        self._g_cache = None
         self._xi = float(xi)
 
     def g_om(self) -> np.ndarray:
