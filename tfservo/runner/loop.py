@@ -145,9 +145,12 @@ class Loop:
             active = alive & lanes.lnot(o, hold) if self.holds else alive
             if o.any(active):
                 g_new, ok = self.estimator.lane_estimate(s, xi, active)
-                g_hat = lanes.select(o, active & ok, g_new, g_hat)
+                if ok is True and active is True:  # one run (or all) estimated: nothing to hold
+                    g_hat = g_new
+                else:
+                    g_hat = lanes.select(o, active & ok, g_new, g_hat)
                 failed = active & lanes.lnot(o, ok)
-                if o.any(failed):
+                if failed is not False and o.any(failed):
                     self.estimator_failures = self.estimator_failures + failed
                     if self.event is not None:
                         self.event(t, "warn", f"{self.estimator.failure}; holding the last estimate")
@@ -228,7 +231,7 @@ class Loop:
             self.s_held = [np.where(all_ok, s_new[j], self.s_held[j]) for j in range(3)]
         self.last_valid_t = o.where(all_ok, t, self.last_valid_t)
         self.has_s = self.has_s | all_ok
-        if self.event is not None:
+        if self.event is not None and (self._lost_since is None) != all_ok:  # lost, or found again
             self._loss_events(t, all_ok, n_valid)
 
         if o.any(lost):
