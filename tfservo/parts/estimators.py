@@ -150,15 +150,9 @@ class ModelBasedEstimator:
             cx, fx = float(self.intr.cx), float(self.intr.fx)
             s = [(cx - s_j) / fx for s_j in s]
         g0 = self.g_prev
-        if o is kernels.SCALAR:
-            g_a, ok = self.invert(np.array(s), xi, g0)
-            if ok:
-                self.g_prev = g_a
-            x, y, th = g_a.tolist()
-            return (x, y, th), ok
-        g_prev = (g0[0], g0[1], g0[2])
+        g_prev = (g0[0], g0[1], g0[2]) if o is kernels.VECTOR else tuple(np.asarray(g0, dtype=float).tolist())
         g_new, ok = kernels.model_based(o, self._model, s, xi, g_prev, self.max_iter, self.tol, active)
-        g = lanes.select(o, ok, g_new, g_prev)
+        g = lanes.select(o, ok, g_new, g_prev)  # a failed solve keeps the last estimate (the next warm start)
         self.g_prev = np.array(g)
         return (g[0], g[1], g[2]), ok
 

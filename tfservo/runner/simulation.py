@@ -36,8 +36,10 @@ from tfservo.runner.trajectory import COLUMNS, Trajectory, csv_header, format_ro
 #: Rows preallocated for the in-memory trajectory at most (it doubles beyond): a huge duration costs nothing upfront.
 _PREALLOCATE_ROWS = 1 << 16
 
-#: Rows added to the running metrics at a time (one numpy pass per block).
+#: Rows added to the running metrics at a time (one numpy pass per block): read from the trajectory when it holds
+#: every row, else held as tuples (~1 kB each) meanwhile, fewer then.
 _METRICS_BLOCK = 4096
+_METRICS_BLOCK_HELD = 1024
 
 
 def _scalar_estimator(est: Any) -> lanes.ScalarEstimator:
@@ -386,7 +388,7 @@ class Simulation:
                 self._flush_metrics()
         else:
             self._rows.append(row)
-            if len(self._rows) >= _METRICS_BLOCK:
+            if len(self._rows) >= _METRICS_BLOCK_HELD:
                 self._flush_metrics()
         step = None
         if want_step or self._step_watchers:
