@@ -137,14 +137,17 @@ class ScalarWorld:
         self.world = world
 
     def lane_pose(self) -> tuple[Any, Any, float, Any]:
+        """(g_or, g_om, xi, g = g_or^-1 g_om) from the world's arrays, as floats."""
         w = self.world
         g_or, g_om = w.g_or().tolist(), w.g_om().tolist()
         return g_or, g_om, w.xi(), kernels.between(kernels.SCALAR, g_or, g_om)
 
     def lane_g_ts(self) -> Any:
+        """The world's true camera pose in the target frame, as floats."""
         return self.world.g_ts().tolist()
 
     def lane_advance(self, v1: float, v2: float, v_xi: float, dt: float) -> None:
+        """``apply`` the commands, then ``advance`` dt [s]."""
         self.world.apply(v1, v2, v_xi)
         self.world.advance(dt)
 
@@ -157,6 +160,7 @@ class ScalarCamera:
         self.camera = camera
 
     def lane_frame(self, world: Any) -> Frame:
+        """The camera's ``measure(world)`` as a Frame."""
         m = self.camera.measure(world)
         valid = [bool(x) for x in m.valid]
         true_u = None if m.true_px is None else m.true_px[:, 0].tolist()
@@ -171,6 +175,7 @@ class ScalarEstimator:
         self.failure = ""  #: the latest failure's message
 
     def lane_estimate(self, s: Sequence[float], xi: float, active: Any) -> tuple[Any, bool]:
+        """The estimator's ``estimate(s, xi)``; (NaN, not ok) when it raises its EstimationError."""
         try:
             g = self.estimator.estimate(np.array(s), xi)
         except self.error as e:
@@ -186,6 +191,8 @@ class ScalarController:
         self.controller = controller
 
     def lane_step(self, g_hat: Sequence[float], c_r: Sequence[float] | None, dt: float, run: Any) -> tuple:
+        """The controller's ``step(g_hat, dt, c_r)`` as (v1, v2, z_hat, alpha, saturated); not called unless
+        ``run`` (its state stays)."""
         if not run:
             return 0.0, 0.0, (0.0, 0.0, 0.0), 0.0, False
         ff = None if c_r is None else np.array(c_r)
@@ -200,6 +207,7 @@ class ScalarPan:
         self.pan = pan
 
     def lane_step(self, s: Sequence[float], xi: float, v2: float) -> float:
+        """The pan control's ``step(s, xi, v2)``."""
         return float(self.pan.step(np.array(s), xi, v2))
 
 
