@@ -80,10 +80,13 @@ class BatchResult:
         return {c: self.rows[:n, j, k] for j, c in enumerate(COLUMNS)}
 
 
-@functools.cache
 def _part_type(category: str, kind: str) -> type | None:
     """The class a registered factory makes: the factory itself when it is a class, else its return annotation."""
-    factory = REGISTRY.get(category, kind)
+    return _made_by(REGISTRY.get(category, kind))
+
+
+@functools.cache
+def _made_by(factory: Any) -> type | None:
     if isinstance(factory, type):
         return factory
     ret = getattr(factory, "__annotations__", {}).get("return")
