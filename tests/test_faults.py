@@ -470,3 +470,25 @@ def test_mujoco_wheel_scale_is_a_larger_wheel_in_the_model():
         w.close()
     assert far[1.2][0] / far[1.0][0] == pytest.approx(1.2, abs=0.02)
     assert far[1.2][1] / far[1.0][1] == pytest.approx(1.0, abs=0.02)
+
+
+def test_last_side_on_lanes():
+    """The side the target was last seen (the stop search's direction), one rule for a run and a batch: +1 where the
+    valid points' mean column is left of c_x (or on it), -1 right, the previous side where no point is valid."""
+    from tfservo.parts.faults import last_side
+
+    nan = math.nan
+    cases = [  # (columns, valid, previous side) -> side
+        ([100.0, 500.0, 600.0], [True, True, True], -1.0, -1.0),  # mean 400 > 320
+        ([100.0, 500.0, 600.0], [True, True, False], -1.0, 1.0),  # mean 300 <= 320: the third is not counted
+        ([320.0, nan, nan], [True, False, False], -1.0, 1.0),  # on c_x: left
+        ([nan, nan, nan], [False, False, False], -1.0, -1.0),  # none valid: unchanged
+        ([nan, 500.0, nan], [False, True, False], 1.0, -1.0),
+    ]
+    for u, valid, prev, want in cases:
+        assert last_side(kernels.SCALAR, u, valid, 320.0, prev) == want, (u, valid)
+    u = [np.array([c[0][j] for c in cases]) for j in range(3)]
+    v = [np.array([c[1][j] for c in cases]) for j in range(3)]
+    prev = np.array([c[2] for c in cases])
+    got = last_side(kernels.VECTOR, u, v, 320.0, prev)
+    assert got.tolist() == [c[3] for c in cases]
