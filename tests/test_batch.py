@@ -336,3 +336,22 @@ def test_gauss_newton_on_arrays_follows_each_member(max_iter, monkeypatch, rng):
         assert ok.tolist() == ok_s.tolist(), (tail, ok, ok_s)
         for k in np.nonzero(ok)[0]:
             assert_close(np.array(g)[:, k], scalar[k][0], 1e-12)
+
+
+def test_metrics_in_blocks_are_the_metrics_of_the_whole_run(monkeypatch):
+    """The batch feeds each member's running metrics in blocks (of 256 steps here): members that fail part-way
+    through a block stop there; the metrics are the single runs' (to the rounding of sums over blocks)."""
+    name, extra = "fig4_pan_fixed_target", ["faults.dropout=0.3", "faults.on_lost=stop", "camera.max_lost_s=0.3"]
+    overrides = ["duration=30", "recording.figure=false", *extra]
+    scn = scenario.load(SCENARIOS / f"{name}.yaml", overrides=overrides)
+    g0 = np.array([scn.robot.initial_error, [-0.8, -0.4, -0.2], [-1.2, 0.3, 0.5]])
+    monkeypatch.setattr(batch, "METRICS_BYTES", 1.0)
+    res = batch.run_batch(scn, g0, seeds=[0, 1, 2], max_rows=None)
+    assert all(e is not None for e in res.errors) and max(res.n_rows) > 2 * batch.BLOCK  # 10, 227, 568 steps
+
+    def load(g, seed):
+        return scenario.load(
+            SCENARIOS / f"{name}.yaml", overrides=[*overrides, f"robot.initial_error={g.tolist()}", f"seed={seed}"]
+        )
+
+    _assert_members_equal_single_runs(res, load, g0, 1e-12, "blocks", [0, 1, 2])

@@ -13,8 +13,9 @@ low-pass. :func:`check_supported` names the first part of a scenario that does n
 camera, a registered estimator without a batched form): such a scenario runs one run at a time.
 
 Memory: the metrics are accumulated while the batch runs (:class:`tfservo.runner.metrics.RunningMetrics` per
-member, fed in blocks of :data:`BLOCK` steps), and the trajectories keep ``max_rows`` rows per member, evenly
-spaced (None: every step). ``tests/test_batch.py`` holds batch and single runs equal to 1e-12.
+member, fed the columns it reads in blocks of at most :data:`METRICS_BYTES`), and the trajectories keep
+``max_rows`` rows per member, evenly spaced (None: every step). ``tests/test_batch.py`` holds batch and single
+runs equal to 1e-12.
 """
 
 from __future__ import annotations
@@ -36,9 +37,27 @@ from tfservo.runner.loop import Loop
 from tfservo.runner.registry import REGISTRY, UnknownKind
 from tfservo.runner.scenario import Scenario
 from tfservo.runner.simulation import Simulation
-from tfservo.runner.trajectory import COLUMNS, Trajectory
+from tfservo.runner.trajectory import COLUMNS, INDEX, Trajectory
 
-#: Steps whose rows are held before they are added to each member's running metrics.
+#: The columns :class:`tfservo.runner.metrics.RunningMetrics` reads: what a batch holds for the metrics.
+METRIC_COLUMNS = (
+    "t",
+    "g_x",
+    "g_y",
+    "g_theta",
+    "ghat_x",
+    "ghat_y",
+    "ghat_theta",
+    "norm_zhat",
+    "om_x",
+    "om_y",
+    "om_theta",
+)
+_METRIC_INDEX = tuple(INDEX[c] for c in METRIC_COLUMNS)
+#: Bytes of metric columns a batch holds before adding them to each member's running metrics (fewer, longer
+#: blocks: one update per member and block); at least :data:`BLOCK` steps a block.
+METRICS_BYTES = 256e6
+#: The fewest steps of a metrics block.
 BLOCK = 256
 #: Rows of each member's trajectory a batch keeps by default (evenly spaced; the metrics see every step).
 MAX_ROWS = 256
@@ -228,18 +247,20 @@ def _batched_loop(sims: Sequence[Simulation], index: np.ndarray, g0: np.ndarray)
 
 
 class _Rows:
-    """Where a batch's rows go: blocks of :data:`BLOCK` steps to each member's running metrics, and the kept rows
-    (every ``stride``-th step, the stride doubling whenever ``max_rows`` are held; every step when None)."""
+    """Where a batch's rows go: the columns the metrics read (:data:`METRIC_COLUMNS`), in blocks of up to
+    :data:`METRICS_BYTES`, to each member's running metrics; and the kept rows (every ``stride``-th step, the stride
+    doubling whenever ``max_rows`` are held; every step when None)."""
 
     def __init__(self, sim: Simulation, n: int, max_rows: int | None, with_metrics: bool) -> None:
-        scn, width = sim.scenario, len(COLUMNS)
+        scn, steps = sim.scenario, sim.n_steps + 1
         self.n_rows = np.zeros(n, dtype=np.int64)
-        self.max_rows = max_rows
-        cap = sim.n_steps + 1 if max_rows is None else min(max_rows, sim.n_steps + 1)
-        self._kept = np.full((cap, width, n), np.nan)
+        cap = steps if max_rows is None else min(max_rows, steps)
+        self._kept = np.full((cap, len(COLUMNS), n), np.nan)
         self._steps: list[int] = []
         self.stride = 1
-        self._block = np.empty((BLOCK, width, n))
+        per_step = 8 * len(METRIC_COLUMNS) * n
+        size = min(steps, max(BLOCK, int(METRICS_BYTES // per_step))) if with_metrics else 0
+        self._block = np.empty((size, len(METRIC_COLUMNS), n))
         self._block_start, self._b = 0, 0
         self.running = (
             [
@@ -257,11 +278,14 @@ class _Rows:
 
     def add(self, i: int, row: Sequence[Any], alive: np.ndarray) -> None:
         """Step i's row (a value or an (N,) array per column); members ``alive`` ran it."""
-        block = self._block[self._b]
-        for j, v in enumerate(row):
-            block[j] = v
-        self._b += 1
         self.n_rows += alive
+        if self.running:
+            block = self._block[self._b]
+            for j, col in enumerate(_METRIC_INDEX):
+                block[j] = row[col]
+            self._b += 1
+            if self._b == len(self._block):
+                self.flush()
         if i % self.stride == 0:
             if len(self._steps) == len(self._kept):  # full: keep every second row, from now on every 2 stride
                 half = self._kept[::2].copy()
@@ -270,10 +294,10 @@ class _Rows:
                 self._steps = self._steps[::2]
                 self.stride *= 2
             if i % self.stride == 0:
-                self._kept[len(self._steps)] = block
+                kept = self._kept[len(self._steps)]
+                for j, v in enumerate(row):
+                    kept[j] = v
                 self._steps.append(i)
-        if self._b == BLOCK:
-            self.flush()
 
     def flush(self) -> None:
         """The held block to each member's running metrics (its steps up to its last)."""
@@ -283,12 +307,14 @@ class _Rows:
                 rows = min(b, int(self.n_rows[k]) - start)
                 if rows > 0:
                     blk = self._block[:rows, :, k]
-                    m.update({c: blk[:, j] for j, c in enumerate(COLUMNS)})
+                    m.update({c: blk[:, j] for j, c in enumerate(METRIC_COLUMNS)})
         self._block_start += b
         self._b = 0
 
     def kept(self) -> np.ndarray:
+        """The kept rows (kept, len(COLUMNS), N)."""
         return self._kept[: len(self._steps)]
 
     def steps(self) -> np.ndarray:
+        """The steps of the kept rows."""
         return np.array(self._steps, dtype=np.int64)
