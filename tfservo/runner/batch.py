@@ -56,7 +56,7 @@ METRIC_COLUMNS = (
 _METRIC_INDEX = tuple(INDEX[c] for c in METRIC_COLUMNS)
 #: Bytes of metric columns a batch holds before adding them to each member's running metrics (fewer, longer
 #: blocks: one update per member and block); at least :data:`BLOCK` steps a block.
-METRICS_BYTES = 256e6
+METRICS_BYTES = 128e6
 #: The fewest steps of a metrics block.
 BLOCK = 256
 #: Rows of each member's trajectory a batch keeps by default (evenly spaced; the metrics see every step).
