@@ -145,8 +145,11 @@ class ProjectionCamera(_Camera):
             n = self._noise.normal(self.noise_px)
             u = [u_true[0] + n[0], u_true[1] + n[1], u_true[2] + n[2]]
         where, ok0, ok1, ok2 = o.where, ok[0], ok[1], ok[2]
-        u = [where(ok0, u[0], nan), where(ok1, u[1], nan), where(ok2, u[2], nan)]
-        v = [where(ok0, cy, nan), where(ok1, cy, nan), where(ok2, cy, nan)]
+        if ok0 is True and ok1 is True and ok2 is True:  # one run, all three detected: nothing to blank
+            v = [cy, cy, cy]
+        else:  # NaN where not detected
+            u = [where(ok0, u[0], nan), where(ok1, u[1], nan), where(ok2, u[2], nan)]
+            v = [where(ok0, cy, nan), where(ok1, cy, nan), where(ok2, cy, nan)]
         s = u if self.units == "pixels" else [(cx - u[0]) / fx, (cx - u[1]) / fx, (cx - u[2]) / fx]
         return lanes.Frame(s, u, v, ok, u_true)
 

@@ -140,7 +140,7 @@ class TFController:
         o, alpha = self._o, self.alpha
         v1, v2, alpha_dot, z, scale = self._command(g_hat, c_r)
         new = kernels.wrap(o, alpha + alpha_dot * dt)
-        self.alpha = o.where(run, new, alpha)
+        self.alpha = new if run is True else o.where(run, new, alpha)
         return v1, v2, z, alpha, scale < 1.0
 
     def theory(self) -> Mapping[str, float]:

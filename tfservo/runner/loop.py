@@ -149,7 +149,7 @@ class Loop:
                     g_hat = g_new
                 else:
                     g_hat = lanes.select(o, active & ok, g_new, g_hat)
-                failed = active & lanes.lnot(o, ok)
+                failed = False if ok is True else active & lanes.lnot(o, ok)
                 if failed is not False and o.any(failed):
                     self.estimator_failures = self.estimator_failures + failed
                     if self.event is not None:
@@ -203,8 +203,8 @@ class Loop:
     def advance(self, i: int, row: Sequence[Any]) -> None:
         """End step i: a non-finite row fails its run (after it was recorded); the world advances dt."""
         o = self.o
-        bad = lanes.lnot(o, o.isfinite(sum(row)))  # NaN or inf anywhere
-        if o.any(bad):
+        finite = o.isfinite(sum(row))  # NaN or inf anywhere: not finite
+        if finite is not True and o.any(bad := lanes.lnot(o, finite)):
             self._fail(bad, f"non-finite state at t = {row[0]:.3f} s")
         if i < self.n_steps:
             self.wl.lane_advance(*self._cmd, self.dt)
@@ -229,12 +229,12 @@ class Loop:
                 self.s_held = s_new
         else:
             self.s_held = [np.where(all_ok, s_new[j], self.s_held[j]) for j in range(3)]
-        self.last_valid_t = o.where(all_ok, t, self.last_valid_t)
+        self.last_valid_t = t if all_ok is True else o.where(all_ok, t, self.last_valid_t)
         self.has_s = self.has_s | all_ok
         if self.event is not None and (self._lost_since is None) != all_ok:  # lost, or found again
             self._loss_events(t, all_ok, n_valid)
 
-        if o.any(lost):
+        if lost is not False and o.any(lost):
             self.lost_frames = self.lost_frames + (self.alive & lost)
             never = self.alive & lanes.lnot(o, self.has_s)
             if o.any(never):

@@ -375,7 +375,7 @@ class Simulation:
         that watch steps (built only for them, or when ``want_step``)."""
         if not self._started:
             self.start()
-        if self.done:
+        if self.i > self.n_steps:  # done
             raise RuntimeError("the simulation is finished")
         loop = self.loop
         assert loop is not None
@@ -489,7 +489,8 @@ class Simulation:
         self.start(observers)
         error, interrupted = None, False
         try:
-            while not self.done:
+            last = self.n_steps
+            while self.i <= last:  # not done
                 if should_stop is not None and (why := should_stop()):
                     interrupted, error = True, f"interrupted ({why})"
                     break
