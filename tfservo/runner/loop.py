@@ -155,7 +155,8 @@ class Loop:
                     if self.event is not None:
                         self.event(t, "warn", f"{self.estimator.failure}; holding the last estimate")
         self.g_hat = g_hat
-        if self._segments and self.event is not None:
+        segs = self._segments
+        if segs and segs[0][0] <= t + 1e-9 and self.event is not None:  # a c_r segment starts
             self._segment_events(t)
 
         # command: eqs. (12), (13), (16), saturated; stop: the platform stops, alpha and z_hat held
