@@ -48,7 +48,7 @@ html_title = f"tfservo {release}"
 
 default_role = "py:obj"  # a `name` in single backticks is a cross-reference (code where unresolved), not emphasis
 # Each object is documented once, on the page of the module that defines it: a module's ``__all__`` may re-export
-# names from elsewhere (tfservo.parts.worlds.base re-exports World), so it does not choose the members.
+# names from elsewhere (tfservo re-exports everything), so it does not choose the members.
 autodoc_default_options = {"members": True, "show-inheritance": True, "ignore-module-all": True}
 autodoc_member_order = "bysource"
 autodoc_typehints = "signature"

@@ -222,7 +222,7 @@ def test_no_shipped_scenario_relies_on_the_observed_gamma1_alone(path):
 def test_analyze_puts_measured_beside_predicted(tmp_path):
     scn = scenario.load(SCENARIOS / "fig4_pan_fixed_target.yaml", overrides=["duration=40"])
     res = run(scn)
-    res.save(tmp_path / "run", figure=False)
+    tfservo.save_result(res, tmp_path / "run", figure=False)
     a = tfservo.analyze(scn, run_dir=tmp_path / "run", sampling=theory.BUILD_SAMPLING)
     m = a["measured"]
     assert m["max_norm_g_after"] == pytest.approx(res.metrics["max_norm_g_after"]["value"])
@@ -244,7 +244,7 @@ def tfservo_cli(*args):
 def test_cli_analyze_writes_json_and_png_and_bad_input_exits_2(tmp_path):
     path = SCENARIOS / "ideal_true_fixed_target.yaml"
     run_dir = tmp_path / "run"
-    run(scenario.load(path, overrides=["duration=40"])).save(run_dir, figure=False)
+    tfservo.save_result(run(scenario.load(path, overrides=["duration=40"])), run_dir, figure=False)
     (tmp_path / "a").mkdir()
     for name in ("analysis.json", "analysis.png"):  # planted links are replaced, never written through
         (tmp_path / f"victim_{name}").write_text("precious")

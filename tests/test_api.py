@@ -177,9 +177,9 @@ def test_trajectory_writer_streams_the_same_file(tmp_path):
     assert_close(back.array(), res.trajectory.array(), 1e-8 * np.abs(res.trajectory.array()).max())
 
 
-def test_result_save_writes_the_cli_files(tmp_path):
+def test_save_result_writes_the_cli_files(tmp_path):
     res = _quiet(tfservo.load_scenario(SCENARIOS / "fig4_pan_fixed_target.yaml", ["duration=31"])).run()
-    res.save(tmp_path)
+    tfservo.save_result(res, tmp_path)
     assert {p.name for p in tmp_path.iterdir() if p.name != ".tfservo.lock"} == {
         "metrics.json",
         "trajectory.csv",

@@ -15,8 +15,9 @@ import pytest
 from conftest import ROOT, SCENARIOS, run
 
 import tfservo
+from tfservo.core.types import Measurement
 from tfservo.laws import kernels, sensor
-from tfservo.parts.camera import Measurement, ProjectionCamera
+from tfservo.parts.camera import ProjectionCamera
 from tfservo.parts.faults import Faults, FaultyCamera, FaultyWorld, Occluder, fault_rng
 from tfservo.parts.motion import SegmentsMotion
 from tfservo.parts.worlds.kinematic import KinematicWorld
@@ -331,7 +332,7 @@ def _strict_json(text: str):
 @pytest.mark.parametrize("name", list(SEVERE))
 def test_no_nan_in_outputs(name, tmp_path):
     res = run(fig4(*SEVERE[name], "duration=30"))
-    out = res.save(tmp_path, figure=False)
+    out = tfservo.save_result(res, tmp_path, figure=False)
     csv = (out / "trajectory.csv").read_text()
     assert len(csv.splitlines()) == 1 + len(res.trajectory)  # header + one row per step taken
     assert "nan" not in csv.lower() and "inf" not in csv.lower()

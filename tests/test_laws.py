@@ -15,13 +15,14 @@ import pytest
 from conftest import assert_close
 from scipy.linalg import expm, logm
 
+from tfservo.core.types import CommandLimits
 from tfservo.laws import kernels, se2, sensor
 from tfservo.laws.transverse import TransverseFunction
 from tfservo.parts import control, estimators
 from tfservo.parts.calibration import Calibration
 from tfservo.parts.camera import LowPass
-from tfservo.parts.worlds.base import CommandLimits
 from tfservo.parts.worlds.kinematic import KinematicWorld
+from tfservo.runner import adapters
 
 S, V = kernels.SCALAR, kernels.VECTOR
 RNG = np.random.default_rng(20261214)
@@ -452,13 +453,13 @@ def test_make_tf_takes_the_worlds_actuator_limits():
     scn = scenario_with(controller={"epsilon": 0.2, "eta": 1.5, "K": [-1.0, -0.7, -0.4], "v1_max": 0.8})
     lim = CommandLimits(wheel_radius=0.05, track_width=0.4, wheel_max_speed=12.0, pan_max_speed=3.0)
     world = SimpleNamespace(command_limits=lambda: lim)
-    c = control.make_tf(SimpleNamespace(scenario=scn, world=world))  # type: ignore[arg-type]
+    c = adapters.make_tf(SimpleNamespace(scenario=scn, world=world))  # type: ignore[arg-type]
     assert (c.tf.epsilon, c.tf.eta, c.alpha) == (0.2, 1.5, 0.0)
     assert_close(c.K, np.diag([-1.0, -0.7, -0.4]), 0.0)
     sat = c.saturation
     assert (sat.v1_max, sat.v2_max) == (0.8, None)
     assert_close([sat.wheel_speed_max, sat.half_track], [0.05 * 12.0, 0.4 / 2], 1e-15)
-    assert control.make_tf(SimpleNamespace(scenario=scn, world=None)).saturation == control.Saturation(0.8, None)  # type: ignore[arg-type]
+    assert adapters.make_tf(SimpleNamespace(scenario=scn, world=None)).saturation == control.Saturation(0.8, None)  # type: ignore[arg-type]
 
 
 def scenario_with(**sections):
@@ -518,7 +519,7 @@ def test_model_free_needs_the_world_and_camera():
 
     for world, camera in ((None, object()), (object(), None)):
         with pytest.raises(ValueError, match="world and camera"):
-            estimators.make_model_free(SimpleNamespace(world=world, camera=camera))  # type: ignore[arg-type]
+            adapters.make_model_free(SimpleNamespace(world=world, camera=camera))  # type: ignore[arg-type]
 
 
 def test_model_based_convergence_is_judged_by_the_residual():
@@ -632,7 +633,7 @@ def test_model_free_design_for_a_rendered_camera(backend_file, sets, detection):
         calibration=None,
     )
     kin.world.reset(np.zeros(3), np.zeros(3), 0.0)
-    estimators.make_model_free(ctx)  # type: ignore[arg-type]
+    adapters.make_model_free(ctx)  # type: ignore[arg-type]
     c = scn.estimator.calibration
     d = design(scn.camera.noise_px, DETECTION_PX if detection else 0.0, samples=c.samples, dg=c.dg, dxi=c.dxi)
     assert (ctx.calibration.samples, ctx.calibration.frames) == (d.samples, d.frames)

@@ -18,7 +18,7 @@ import scipy.linalg
 from conftest import assert_close
 
 from tfservo.parts import motion
-from tfservo.runner import scenario
+from tfservo.runner import adapters, scenario
 from tfservo.runner.build import BuildContext, geometry, intrinsics
 
 G0 = np.array([0.3, -0.2, 0.4])
@@ -243,7 +243,7 @@ def test_scenario_expression_until():
     def built(spec: dict) -> motion.FunctionMotion:
         scn = scenario.from_dict({"name": "m", "duration": 5.0, "target": {"motion": spec}})
         ctx = BuildContext(scn, np.random.default_rng(0), geometry(scn), intrinsics(scn))
-        return motion.make_expression(ctx)
+        return adapters.make_expression(ctx)
 
     m = built({"kind": "expression", "c_r": ["0.1", 0, "0.2"], "until": 2})
     assert_close(m.c_r(1.0), [0.1, 0.0, 0.2], "exact")

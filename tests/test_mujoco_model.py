@@ -16,11 +16,11 @@ import pytest
 import yaml
 from conftest import ROOT, assert_close
 
+from tfservo.core.types import CommandLimits
 from tfservo.laws import se2
 from tfservo.laws.sensor import Geometry, Intrinsics
 from tfservo.parts.motion import STILL, SegmentsMotion
 from tfservo.parts.worlds import gl
-from tfservo.parts.worlds.base import CommandLimits
 from tfservo.parts.worlds.kinematic import KinematicWorld
 from tfservo.parts.worlds.mujoco_world import (
     CAMERA,

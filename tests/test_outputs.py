@@ -23,7 +23,7 @@ from conftest import ROOT, SCENARIOS
 from test_signals import one_error_line, strict_load, verify_rrd
 
 import tfservo
-from tfservo.apps import cli
+from tfservo.apps import cli, rundir
 from tfservo.apps.report import build_report
 from tfservo.parts.motion import SegmentsMotion
 from tfservo.runner import metrics, outputs
@@ -100,18 +100,18 @@ def test_a_rerun_removes_the_stale_files_of_an_earlier_run(tmp_path):
 
 
 def test_result_save_from_python_owns_its_directory(tmp_path):
-    """``Result.save`` called by a user (not inside run_scenario): the directory is locked meanwhile (another
+    """``tfservo.save_result`` called by a user (not inside run_scenario): the directory is locked meanwhile (another
     holder makes it an OutputError, nothing written), a stale figure.png of an earlier run is removed when this
     save writes none, files it does not write (a recording, the user's own) are left, and the lock is released."""
     res = tfservo.run_scenario(_scn("duration=2"), None, progress=False, log=lambda s: None)
     out = tmp_path / "saved"
     with _held_by_another_process(out) as holder:
         with pytest.raises(OutputError, match=f"another run is writing there \\(pid {holder.pid}\\)"):
-            res.save(out)
+            tfservo.save_result(res, out)
     assert not (out / "metrics.json").exists()
     for name in ("figure.png", "recording.rrd", "notes.txt"):
         (out / name).write_text("earlier")
-    res.save(out, figure=False)
+    tfservo.save_result(res, out, figure=False)
     names = {p.name for p in out.iterdir() if not p.name.startswith(".tfservo")}
     assert names == {"metrics.json", "trajectory.csv", "scenario.resolved.yaml", "recording.rrd", "notes.txt"}
     assert strict_load(out / "metrics.json")["interrupted"] is False
@@ -239,7 +239,7 @@ def test_metrics_json_is_strict_json_with_null_for_undefined(tmp_path):
     res = _run(tmp_path / "out")
     res.metrics["checks"][0]["bound"] = math.nan  # a bound unknown for the run (e.g. gamma1_prior undefined)
     res.metrics["theory"]["est_noise"] = np.float64(math.inf)
-    res.write_metrics(tmp_path / "out")
+    rundir.write_metrics(res, tmp_path / "out")
     m = strict_load(tmp_path / "out" / "metrics.json")
     assert m["checks"][0]["bound"] is None and m["theory"]["est_noise"] is None
     assert "NaN" not in (tmp_path / "out" / "metrics.json").read_text()
@@ -281,9 +281,9 @@ def test_a_recording_that_cannot_be_finished_keeps_the_other_outputs(tmp_path, m
 def test_a_full_disk_during_the_loop_leaves_no_partial_trajectory(tmp_path, monkeypatch):
     """The CSV stream fails at its second block: the run goes on, no trajectory.csv that looks complete is left,
     the metrics (accumulated separately) and the figure are written and name the failure."""
-    import tfservo.runner.observers
+    import tfservo.apps.observers
 
-    real, calls = tfservo.runner.observers.format_rows, []
+    real, calls = tfservo.apps.observers.format_rows, []
 
     def format_rows(rows):
         calls.append(len(rows))
@@ -291,7 +291,7 @@ def test_a_full_disk_during_the_loop_leaves_no_partial_trajectory(tmp_path, monk
             _enospc()
         return real(rows)
 
-    monkeypatch.setattr(tfservo.runner.observers, "format_rows", format_rows)
+    monkeypatch.setattr(tfservo.apps.observers, "format_rows", format_rows)
     res = _run(tmp_path / "out", "duration=30")
     out = tmp_path / "out"
     assert res.output_errors == [

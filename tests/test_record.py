@@ -796,7 +796,7 @@ def test_a_kinematic_run_records_what_happened(tmp_path):
     from conftest import SCENARIOS
 
     import tfservo
-    from tfservo.runner.observers import RerunRecorder
+    from tfservo.apps.observers import RerunRecorder
 
     scn = tfservo.load_scenario(
         SCENARIOS / "fig5_pan_moving_target.yaml",

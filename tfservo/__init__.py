@@ -10,7 +10,7 @@ The Python API (the CLI is a client of it)::
     sim = tfservo.build(scn)                  # parts from the registry; replace any: build(scn, estimator=...)
     result = sim.run()                        # or sim.step() repeatedly
     result.metrics["max_norm_g_after"], result.trajectory.g, result.checks
-    result.save("runs/fig4")                  # the files `tfservo run` writes (recording: an observer)
+    tfservo.save_result(result, "runs/fig4")  # the files `tfservo run` writes (tfservo.apps.rundir)
     tfservo.analyze(scn, run_dir="runs/fig4") # the theory known before the run, beside the run (tfservo.runner.theory)
 """
 
@@ -18,20 +18,23 @@ from __future__ import annotations
 
 from .apps.analyze import analyze
 from .apps.api import load_scenario, run_scenario
-from .core.interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
+from .apps.observers import ProgressBar, RerunRecorder, TrajectoryWriter
+from .apps.rundir import RunWriter, save_result
 from .core.version import __version__ as __version__
-from .laws.sensor import Geometry, Intrinsics
+from .core.interfaces import Camera, Controller, Estimator, Motion, OracleEstimator, PanControl, World
+from .core.types import CommandLimits, ControlOutput, Intrinsics, Measurement, Segment, Step
+from .laws.sensor import Geometry
 from .laws.transverse import TransverseFunction
 from .parts.calibration import Calibration, EstimationError, calibrate
-from .parts.camera import Measurement, ProjectionCamera, RenderedCamera
-from .parts.control import ControlOutput, PanTracker, Saturation, TFController
+from .parts.camera import ProjectionCamera, RenderedCamera
+from .parts.control import PanTracker, Saturation, TFController
 from .parts.estimators import ModelBasedEstimator, ModelFreeEstimator, TrueEstimator
-from .parts.motion import STILL, FunctionMotion, Segment, SegmentsMotion, csv_motion, expression_motion
+from .parts.motion import STILL, FunctionMotion, SegmentsMotion, csv_motion, expression_motion
 from .runner.build import BuildContext, BuildError, build
-from .runner.observers import BaseObserver, MetricsObserver, ProgressBar, RerunRecorder, TrajectoryWriter
+from .runner.observers import BaseObserver, MetricsObserver
 from .runner.registry import REGISTRY, register
 from .runner.scenario import Scenario, ScenarioError
-from .runner.simulation import Result, RunFailed, Simulation, Step
+from .runner.simulation import Observer, Result, RunFailed, Simulation
 from .runner.trajectory import COLUMNS, Trajectory
 
 __all__ = [
@@ -43,6 +46,7 @@ __all__ = [
     "BuildError",
     "Calibration",
     "Camera",
+    "CommandLimits",
     "ControlOutput",
     "Controller",
     "EstimationError",
@@ -65,6 +69,7 @@ __all__ = [
     "RerunRecorder",
     "Result",
     "RunFailed",
+    "RunWriter",
     "Saturation",
     "Scenario",
     "ScenarioError",
@@ -86,4 +91,5 @@ __all__ = [
     "load_scenario",
     "register",
     "run_scenario",
+    "save_result",
 ]

@@ -7,15 +7,14 @@ from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from pathlib import Path
 
-from tfservo.core.interfaces import Observer
+from tfservo.apps.observers import ProgressBar, RerunRecorder
+from tfservo.apps.rundir import RunWriter
 from tfservo.parts.camera import RenderedCamera
-from tfservo.runner import runinfo
 from tfservo.runner.build import build
 from tfservo.runner.metrics import stopped_metrics
-from tfservo.runner.observers import ProgressBar, RerunRecorder, TrajectoryWriter
-from tfservo.runner.outputs import Interrupted, RunDir, StopSignals, write_text_atomic
+from tfservo.runner.outputs import Interrupted, StopSignals
 from tfservo.runner.scenario import Scenario, load
-from tfservo.runner.simulation import Result
+from tfservo.runner.simulation import Observer, Result
 from tfservo.runner.trajectory import Trajectory
 
 
@@ -46,9 +45,9 @@ def run_scenario(
 
     Outputs: ``scenario.resolved.yaml`` and ``run.json`` (first), ``trajectory.csv`` (streamed), ``recording.rrd``
     (when ``record`` and the scenario's ``recording.enabled``; ``spawn``/``connect`` stream to a viewer),
-    ``figure.png``, ``metrics.json`` (last). ``out_dir`` is owned for the run (:class:`tfservo.runner.outputs.RunDir`:
-    locked, an earlier run's files removed; another run holding it raises :class:`tfservo.runner.outputs.OutputError`)
-    and every file is written through a temporary file and a rename.
+    ``figure.png``, ``metrics.json`` (last), all by :class:`tfservo.apps.rundir.RunWriter`: ``out_dir`` is owned for
+    the run (locked, an earlier run's files removed; another run holding it raises
+    :class:`tfservo.runner.outputs.OutputError`) and every file is written through a temporary file and a rename.
 
     A run that fails, or is stopped by SIGINT, SIGTERM or SIGHUP (:class:`tfservo.runner.outputs.StopSignals`, in the
     main thread) during the build, the loop or the writing, still writes them: ``metrics.json`` says
@@ -61,48 +60,42 @@ def run_scenario(
     """
     with ExitStack() as stack:
         stop = StopSignals.current() or stack.enter_context(StopSignals())
-        out = None
+        writer = None
         if out_dir is not None:
-            out = stack.enter_context(RunDir(Path(out_dir))).path
-            write_text_atomic(out / "scenario.resolved.yaml", scenario.to_yaml())
-            runinfo.write(out, scenario)  # run.json: overrides, version, start time (tfservo.runner.runinfo)
+            writer = stack.enter_context(RunWriter(out_dir, scenario, record=record, spawn=spawn, connect=connect))
         t0 = time.perf_counter()
         try:
             with stop.raising():
                 sim = build(scenario, log=log)
         except KeyboardInterrupt as e:
-            return _stopped_in_build(scenario, out, e, time.perf_counter() - t0)
+            return _stopped_in_build(scenario, writer, e, time.perf_counter() - t0)
         sim.trajectory_max_rows = trajectory_max_rows
-        obs: list[Observer] = [ProgressBar()] if progress else []
-        if out is not None:
-            obs.append(TrajectoryWriter(out / "trajectory.csv"))
-        want_file = record and scenario.recording.enabled and out is not None
-        if want_file or spawn or connect:
-            obs.append(
-                RerunRecorder(
-                    out / "recording.rrd" if want_file and out is not None else None, spawn=spawn, connect=connect
-                )
-            )
+        obs: list[Observer] = [ProgressBar(desc=scenario.name)] if progress else []
+        if writer is not None:
+            obs.extend(writer.observers())
+        elif spawn or connect:  # a viewer, no file
+            obs.append(RerunRecorder(None, scenario=scenario, spawn=spawn, connect=connect))
         extra = list(observers)
         obs.extend(extra)
-        if not (want_file or spawn or connect or extra) and isinstance(sim.camera, RenderedCamera):
+        recording = (writer is not None and writer.records) or spawn or connect
+        if not (recording or extra) and isinstance(sim.camera, RenderedCamera):
             sim.camera.keep_images = False  # nothing looks at the images: read back only what detection needs
         result = sim.run(observers=obs, should_stop=lambda: stop.name)
-        if out is not None:
-            result.save(out, trajectory=False, metrics=False)
+        if writer is not None:
+            writer.finish(result, metrics=False)
         if stop.requested and not result.interrupted:  # the signal came after the loop: the outputs are whole
             result.mark_interrupted(f"interrupted ({stop.name}) while writing the outputs", "writing")
-        if out is not None:
-            result.write_metrics(out)
+        if writer is not None:
+            writer.write_metrics(result)
         return result
 
 
-def _stopped_in_build(scenario: Scenario, out: Path | None, e: KeyboardInterrupt, wall_s: float) -> Result:
+def _stopped_in_build(scenario: Scenario, writer: RunWriter | None, e: KeyboardInterrupt, wall_s: float) -> Result:
     """The Result (and files) of a run stopped before its loop: metrics.json with ``interrupted`` and
     ``stopped_in: build``, a trajectory.csv with its header only."""
     why = f"interrupted ({e.args[0]})" if isinstance(e, Interrupted) else "interrupted"
     m = stopped_metrics(scenario, error=f"{why} during the build", interrupted=True, stage="build", wall_s=wall_s)
-    res = Result(scenario, Trajectory(1), m, m["error"], interrupted=True)
-    if out is not None:
-        res.save(out, figure=False)
+    res = Result(Trajectory(1), m, m["error"], interrupted=True, scenario=scenario)
+    if writer is not None:
+        writer.finish_without_run(res)
     return res

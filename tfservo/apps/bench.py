@@ -276,7 +276,7 @@ def _render_floor(world: Any, states: list[Any]) -> float:
 
 def case_mujoco_rendered(quick: bool, repeats: int, width: int, height: int, record: bool) -> CaseResult:
     """MuJoCo Fig. 5 rendered at width x height, recording off/on; floor: render-only of the same frames."""
-    from tfservo.runner.observers import RerunRecorder
+    from tfservo.apps.observers import RerunRecorder
 
     duration = 10.0 if quick else 90.0
     scn = _scenario(

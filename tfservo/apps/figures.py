@@ -345,10 +345,13 @@ def bound_lines(scn: Scenario, metrics: Mapping[str, Any]) -> list[BoundLine]:
     return out
 
 
-def plot_result(result: Result, out_png: Path | str, *, dpi: int = 120) -> Path:
+def plot_result(result: Result, out_png: Path | str, *, dpi: int = 120, scenario: Scenario | None = None) -> Path:
     """figure.png of a :class:`tfservo.runner.simulation.Result`: :func:`plot_run` with the scenario's title, caption,
-    bounds and (pan runs) the xi / s_2 panel."""
-    return plot_run(result.trajectory, out_png, dpi=dpi, **figure_kwargs(result.scenario, result.metrics))
+    bounds and (pan runs) the xi / s_2 panel; ``scenario`` defaults to ``result.scenario``."""
+    scn = scenario if scenario is not None else result.scenario
+    if scn is None:
+        raise ValueError("plot_result: this result has no scenario; pass scenario=")
+    return plot_run(result.trajectory, out_png, dpi=dpi, **figure_kwargs(scn, result.metrics))
 
 
 def figure_kwargs(scn: Scenario, m: Mapping[str, Any]) -> dict[str, Any]:

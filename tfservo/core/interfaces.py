@@ -11,24 +11,21 @@ Data flow per control step (docs/design.rst, "One run")::
 
 An :class:`Estimator` sees what a real robot has (the signal s, the measured pan angle xi, its own calibration or
 model), never the true pose. The only estimator allowed the truth is an :class:`OracleEstimator`, which says so
-in its type; the simulation hands it the true g and nothing else. Units: m, rad, s; poses are SE(2) arrays
-(x, y, theta) named by their frames (``g_om``: robot in world, ``g`` = g_rm: robot in reference).
+in its type; the simulation hands it the true g and nothing else. The value types the parts exchange
+(:class:`~tfservo.core.types.Measurement`, :class:`~tfservo.core.types.ControlOutput`, ...) sit beside these in
+:mod:`tfservo.core.types`; the Observer protocol lives with the loop it watches
+(:class:`tfservo.runner.simulation.Observer`). Units: m, rad, s; poses are SE(2) arrays (x, y, theta) named by
+their frames (``g_om``: robot in world, ``g`` = g_rm: robot in reference).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Literal, Protocol, runtime_checkable
+from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from tfservo.laws.sensor import Intrinsics
-    from tfservo.parts.camera import Measurement
-    from tfservo.parts.control import ControlOutput
-    from tfservo.parts.motion import Segment
-    from tfservo.parts.worlds.base import CommandLimits
-    from tfservo.runner.simulation import Result, Simulation, Step
+from tfservo.core.types import CommandLimits, ControlOutput, Intrinsics, Measurement, Segment
 
 
 class Motion(Protocol):
@@ -161,28 +158,4 @@ class PanControl(Protocol):
 
     def step(self, s: np.ndarray, xi: float, v2: float) -> float:
         """v_xi from the signal (scenario units), the pan angle [rad] and the platform's yaw rate v2 [rad/s]."""
-        ...
-
-
-class Observer(Protocol):
-    """Watches a run: metrics, progress, files, recordings. Subclass :class:`tfservo.BaseObserver` for no-ops."""
-
-    def on_start(self, sim: Simulation) -> None:
-        """Before the first step (the parts are built, the world is at the initial pose)."""
-        ...
-
-    def on_frame(self, t: float, frame: Measurement) -> None:
-        """A camera frame taken at t [s] (before it is used)."""
-        ...
-
-    def on_step(self, step: Step) -> None:
-        """One control step done (its row of the trajectory)."""
-        ...
-
-    def on_event(self, t: float, level: str, text: str) -> None:
-        """Something happened at t [s]: level ``info``, ``warn`` or ``error``."""
-        ...
-
-    def on_finish(self, result: Result) -> None:
-        """The run ended (completed, failed or interrupted); ``result`` holds metrics and checks."""
         ...

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2
 
 POINT_NAMES = ("L", "M", "R")
@@ -25,52 +26,6 @@ MIN_MARKER_AREA_PX = 3.0
 #: A marker image reaching within this many pixels of the image border is clipped, hence invalid
 #: (``DetectorParams.border_px``); the projection camera applies the same margin.
 IMAGE_BORDER_PX = 1
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics of the horizontal image axis (the only one the planar signal uses)."""
-
-    width: int  #: image width [px]
-    height: int  #: image height [px]
-    fovx_deg: float  #: horizontal field of view [deg]
-
-    @property
-    def fx(self) -> float:
-        """Focal length in pixels: (width / 2) / tan(fovx / 2)."""
-        return 0.5 * self.width / np.tan(np.deg2rad(self.fovx_deg) / 2.0)
-
-    @property
-    def fy(self) -> float:
-        """Square pixels: fy = fx."""
-        return self.fx
-
-    @property
-    def cx(self) -> float:
-        """Principal point column, pixel centres at integer + 0.5 (image centre)."""
-        return 0.5 * self.width
-
-    @property
-    def cy(self) -> float:
-        """Principal point row [px] (image centre)."""
-        return 0.5 * self.height
-
-    @property
-    def half_fov_tan(self) -> float:
-        """tan(fovx / 2): the largest ``|Y/X|`` a point inside the horizontal field of view has."""
-        return np.tan(np.deg2rad(self.fovx_deg) / 2.0)
-
-    def to_pixels(self, s_metric: ArrayLike) -> np.ndarray:
-        """u = c_x - f_x * s (image column)."""
-        return self.cx - self.fx * np.asarray(s_metric, dtype=float)
-
-    def to_metric(self, u_px: ArrayLike) -> np.ndarray:
-        """s = (c_x - u) / f_x: image columns [px] to the metric signal Y/X (the inverse of :meth:`to_pixels`)."""
-        return (self.cx - np.asarray(u_px, dtype=float)) / self.fx
-
-    def camera_matrix(self) -> np.ndarray:
-        """OpenCV camera matrix K."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)

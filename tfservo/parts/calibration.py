@@ -21,6 +21,7 @@ from typing import Literal
 import numpy as np
 
 from tfservo.core.interfaces import Camera, World
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2, sensor
 from tfservo.parts.motion import STILL
 
@@ -174,7 +175,7 @@ def design(
     return Design(int(p), float(d), float(dx), int(f), bool(paired), sigma)
 
 
-def model_jacobian(geom: sensor.Geometry, intr: sensor.Intrinsics, units: str, xi_star: float = 0.0) -> np.ndarray:
+def model_jacobian(geom: sensor.Geometry, intr: Intrinsics, units: str, xi_star: float = 0.0) -> np.ndarray:
     """The world model's J_s_g = d phi_s / d g (0, xi*) in the signal's units: metric, or J_px = -f_x J_metric
     (u = c_x - f_x s). Only for reporting eq. (18): the model-free estimate never uses it."""
     J = sensor.jacobians(np.zeros(3), xi_star, geom)[0]

@@ -15,12 +15,11 @@ from typing import TYPE_CHECKING, Protocol, cast, runtime_checkable
 import numpy as np
 
 from tfservo.core.interfaces import World
+from tfservo.core.types import Intrinsics, Measurement
 from tfservo.laws import kernels, sensor
 
 if TYPE_CHECKING:
     from tfservo.parts.vision import MarkerTracker
-    from tfservo.runner.build import BuildContext
-    from tfservo.runner.scenario import Scenario
 
 
 def _marker_tracker() -> MarkerTracker:
@@ -31,24 +30,7 @@ def _marker_tracker() -> MarkerTracker:
     return MarkerTracker()
 
 
-@dataclass
-class Measurement:
-    """One frame: signal s = (l, m, r) in scenario units, per-point validity, pixels (u, v) of each point."""
-
-    s: np.ndarray  #: (3,) metric (Y/X in F_s, dimensionless) or pixel columns u [px], per ``units``
-    valid: np.ndarray  #: (3,) bool
-    px: np.ndarray  #: (3, 2) detected (u, v) [px], NaN where invalid
-    image: np.ndarray | None = None  #: H x W x 3 uint8 where rendered
-    true_px: np.ndarray | None = None  #: (3, 2) exact projection from the true pose [px], for the detection error
-    detected_px: np.ndarray | None = None  #: (3, 2) what the image processing found [px], before injected noise
-
-    @property
-    def all_valid(self) -> bool:
-        """Whether all three points L, M, R are valid in this frame (only then is ``s`` used)."""
-        return bool(np.all(self.valid))
-
-
-def exact_pixels(g_ts: np.ndarray, geom: sensor.Geometry, intr: sensor.Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+def exact_pixels(g_ts: np.ndarray, geom: sensor.Geometry, intr: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
     """Exact (u, v) [px] of L, M, R from g_ts (F_s in F_t; m, m, rad) and their visibility; the points are at the
     camera's height, so v = c_y."""
     s = sensor.phi(g_ts, geom.points_t)
@@ -57,7 +39,7 @@ def exact_pixels(g_ts: np.ndarray, geom: sensor.Geometry, intr: sensor.Intrinsic
     return px, sensor.visible(g_ts, geom.points_t, intr)
 
 
-def to_units(u_px: np.ndarray, intr: sensor.Intrinsics, units: str) -> np.ndarray:
+def to_units(u_px: np.ndarray, intr: Intrinsics, units: str) -> np.ndarray:
     """Pixel columns u [px] to the signal in scenario units: u itself, or s = Y/X (docs/design.rst: u = c_x - f_x s)."""
     return np.asarray(u_px, dtype=float) if units == "pixels" else intr.to_metric(u_px)
 
@@ -67,7 +49,7 @@ class _Camera:
     """What every camera needs: the world's geometry, intrinsics, signal units, pixel noise and the run's RNG."""
 
     geom: sensor.Geometry
-    intr: sensor.Intrinsics
+    intr: Intrinsics
     units: str
     noise_px: float  #: sigma of the Gaussian noise added to each detected column [px]
     rng: np.random.Generator
@@ -197,23 +179,3 @@ class RenderedCamera(_Camera):
         true_px = world.true_pixels().astype(float)
         true_px[~world.true_visible()] = np.nan
         return Measurement(to_units(px[:, 0], self.intr, self.units), valid, px, image, true_px, det.uv)
-
-
-def marker_radius(scn: Scenario) -> float:
-    """The target's marker radius [m]: ``target.marker_radius``, else ``physics.marker_radius`` (its old name),
-    else the model's (:data:`tfservo.laws.sensor.DEFAULT_MARKER_RADIUS_M`)."""
-    r = scn.target.marker_radius if scn.target.marker_radius is not None else scn.physics.marker_radius
-    return float(r) if r is not None else sensor.DEFAULT_MARKER_RADIUS_M
-
-
-def make_projection(ctx: BuildContext) -> ProjectionCamera:
-    """``camera.sensor: projection`` (the kinematic backend's only sensor): the analytic camera, with the
-    rendered detector's field of view and smallest marker image."""
-    c = ctx.scenario.camera
-    return ProjectionCamera(ctx.geometry, ctx.intrinsics, c.units, c.noise_px, ctx.rng, marker_radius(ctx.scenario))
-
-
-def make_rendered(ctx: BuildContext) -> RenderedCamera:
-    """``camera.sensor: rendered`` (the MuJoCo backend's default): render, then detect (tfservo.parts.vision)."""
-    c = ctx.scenario.camera
-    return RenderedCamera(ctx.geometry, ctx.intrinsics, c.units, c.noise_px, ctx.rng)

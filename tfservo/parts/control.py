@@ -9,17 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from tfservo.core.types import CommandLimits, ControlOutput
 from tfservo.laws import kernels
 from tfservo.laws.transverse import TransverseFunction
-
-if TYPE_CHECKING:
-    from tfservo.parts.worlds.base import CommandLimits
-    from tfservo.runner.build import BuildContext
 
 
 def gain_matrix(K: ArrayLike) -> np.ndarray:
@@ -40,18 +36,6 @@ def gain_matrix(K: ArrayLike) -> np.ndarray:
 def decay_rate(K: np.ndarray) -> float:
     """k = min(-Re eig K) [1/s]: z = g f(alpha)^-1 decays at least as e^{-k t} in the ideal case (eq. 13)."""
     return float(np.min(-np.linalg.eigvals(K).real))
-
-
-@dataclass(slots=True)
-class ControlOutput:
-    """One step's command: v1 [m/s], v2 [rad/s], alpha_dot [rad/s]; z_hat and alpha as used; saturated or not."""
-
-    v1: float  #: forward speed along i_m [m/s]
-    v2: float  #: yaw rate [rad/s]
-    alpha_dot: float  #: rate of the transverse-function state alpha [rad/s]
-    z_hat: np.ndarray  #: z_hat = g_hat f(alpha)^-1 (x [m], y [m], theta [rad])
-    alpha: float  #: the transverse-function state this command was computed with [rad]
-    saturated: bool  #: whether the command was scaled down to the limits
 
 
 @dataclass(frozen=True)
@@ -141,12 +125,3 @@ class PanTracker:
         if self.mode == "fixed":
             return 0.0
         return self.k_s * (float(s[1]) - self.s_m_star) - v2
-
-
-def make_tf(ctx: BuildContext) -> TFController:
-    """``controller.kind: tf``: the TF controller of the scenario's ``controller:`` section; saturation from
-    ``v1_max``/``v2_max`` and the world's actuator limits (:meth:`tfservo.core.interfaces.World.command_limits`)."""
-    c = ctx.scenario.controller
-    tf = TransverseFunction(c.epsilon, c.eta)
-    limits = ctx.world.command_limits() if ctx.world is not None else None
-    return TFController(tf, gain_matrix(c.K), alpha=0.0, saturation=Saturation.from_limits(c.v1_max, c.v2_max, limits))

@@ -10,17 +10,14 @@ The first two see only the signal s and the pan angle xi (:class:`tfservo.core.i
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 import numpy as np
 
+from tfservo.core.types import Intrinsics
 from tfservo.laws import kernels, sensor
-from tfservo.parts.calibration import DETECTION_PX, Calibration, EstimationError, calibrate, design, model_jacobian
-
-if TYPE_CHECKING:
-    from tfservo.runner.build import BuildContext
+from tfservo.parts.calibration import Calibration, EstimationError
 
 __all__ = [
     "EstimationError",
@@ -68,7 +65,7 @@ class ModelBasedEstimator:
     warm-started from the previous estimate. Signals in pixels are first converted with the model intrinsics."""
 
     model: sensor.Geometry  #: the estimator's geometry (may differ from the world's)
-    intr: sensor.Intrinsics  #: the estimator's intrinsics (for signals in pixels)
+    intr: Intrinsics  #: the estimator's intrinsics (for signals in pixels)
     units: str  #: ``metric`` or ``pixels``: the units of the signals it is given
     max_iter: int = 30  #: Gauss-Newton iterations at most
     tol: float = 1e-10  #: convergence when a step is shorter than this (m and rad)
@@ -99,86 +96,3 @@ class ModelBasedEstimator:
             raise EstimationError("pose estimation failed (eq. 14 inversion did not converge)")
         self.g_prev = g
         return g
-
-
-def model_geometry(ctx: BuildContext) -> tuple[sensor.Geometry, sensor.Intrinsics]:
-    """The estimator's own copy of the geometry (``estimator.model``), defaulting to the world's values."""
-    m = ctx.scenario.estimator.model
-    world = ctx.geometry
-    mount = m.mount if m.mount is not None else (world.d, world.lateral)
-    geom = sensor.Geometry(m.a or world.a, m.b or world.b, m.g_tr if m.g_tr else world.g_tr, *mount)
-    intr = sensor.Intrinsics(ctx.intrinsics.width, ctx.intrinsics.height, m.fovx_deg or ctx.intrinsics.fovx_deg)
-    return geom, intr
-
-
-def make_model_free(ctx: BuildContext) -> ModelFreeEstimator:
-    """``estimator.kind: model_free``: calibrate through the context's world and camera (section V), then eq. (15).
-
-    The ``auto`` sizes come from the camera's noise (:func:`tfservo.parts.calibration.design`): ``camera.noise_px``,
-    plus
-    :data:`tfservo.parts.calibration.DETECTION_PX` for a rendered camera when noise is injected. A rendered camera
-    without injected noise keeps the section V sizes: planning for its detection error alone (pairs of +-0.12)
-    brings ||I - J_hat^-1 J|| from 0.39 to 0.06 in the MuJoCo Fig. 3-5 runs, but their observed gamma1 moved both
-    ways (0.36 -> 0.81, 0.48 -> 0.11, 0.81 -> 1.16, failing Fig. 5's check), so it is left to an explicit
-    ``estimator.calibration: {pairs: true, dg: 0.12, dxi: 0.12}``. eq. (18)'s ||I - J_hat^-1 J|| is reported
-    against the world's geometry (``ctx.geometry``, in the signal's units) and its warnings go to ``ctx.log``.
-
-    ``estimator.jacobian_scale`` != 1 multiplies the calibrated J_s_g (so g_hat is scaled by its inverse), in the
-    :class:`Calibration` the run reports (eq. 18 recomputed for it) and the batched path uses too; 1.0 leaves the
-    calibration untouched.
-    """
-    if ctx.world is None or ctx.camera is None:
-        raise ValueError("the model_free estimator calibrates through the world and camera: build them first")
-    scn = ctx.scenario
-    c = scn.estimator.calibration
-    rendered = (scn.camera.sensor or ("rendered" if scn.backend == "mujoco" else "projection")) == "rendered"
-    d = design(
-        scn.camera.noise_px,
-        DETECTION_PX if rendered and scn.camera.noise_px > 0 else 0.0,
-        samples=c.samples,
-        dg=c.dg,
-        dxi=c.dxi,
-        frames=c.frames,
-        pairs=c.pairs,
-    )
-    xi_star = scn.camera.pan.xi_star
-    J_model = model_jacobian(ctx.geometry, ctx.intrinsics, scn.camera.units, xi_star)
-    cal = calibrate(
-        ctx.world,
-        ctx.camera,
-        samples=d.samples,
-        dg=d.dg,
-        dxi=d.dxi,
-        frames=d.frames,
-        pairs=d.pairs,
-        source=c.source,
-        xi_star=xi_star,
-        rng=ctx.rng,
-        model_J_s_g=J_model,
-    )
-    ctx.log(
-        f"calibration design: {d.samples} samples of +-{d.dg:.3g} (xi +-{d.dxi:.3g}), {d.frames} frames each, "
-        f"pairs {'on' if d.pairs else 'off'} (expected signal error {d.sigma_px:.3g} px); "
-        f"||I - J_hat^-1 J|| = {cal.eq18:.3g} (eq. 18)"
-        + (f", of which the frame noise ~{cal.eq18_noise:.2g}" if cal.eq18_noise is not None else "")
-    )
-    for w in cal.warnings:
-        ctx.log(f"warning: {w}")
-    scale = scn.estimator.jacobian_scale
-    if scale != 1.0:  # a mis-scaled Jacobian (a sweep's robustness axis); the calibration reported is the one used
-        J = cal.J_s_g * scale
-        cal = dataclasses.replace(cal, J_s_g=J, eq18=float(np.linalg.norm(np.eye(3) - np.linalg.solve(J, J_model), 2)))
-    ctx.calibration = cal
-    return ModelFreeEstimator(cal)
-
-
-def make_model_based(ctx: BuildContext) -> ModelBasedEstimator:
-    """``estimator.kind: model_based``: eq. (14) with ``estimator.model`` (defaults: the world's geometry)."""
-    geom, intr = model_geometry(ctx)
-    e = ctx.scenario.estimator
-    return ModelBasedEstimator(geom, intr, ctx.scenario.camera.units, e.max_iter, e.tol)
-
-
-def make_true(ctx: BuildContext) -> TrueEstimator:
-    """``estimator.kind: true``: the oracle."""
-    return TrueEstimator()

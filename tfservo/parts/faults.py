@@ -30,18 +30,15 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from tfservo.core import interfaces
 from tfservo.core.interfaces import World
-from tfservo.parts.camera import Measurement, to_units
-
-if TYPE_CHECKING:
-    from tfservo.laws.sensor import Intrinsics
-    from tfservo.runner.scenario import Scenario
+from tfservo.core.types import Intrinsics, Measurement
+from tfservo.parts.camera import to_units
 
 #: Second element of the faults' seed sequence ``[seed, FAULT_STREAM]`` (a stream apart from the run's RNG).
 FAULT_STREAM = 10
@@ -277,19 +274,27 @@ class LostPolicy:
         return self.last_side * self.search_rate
 
 
-def lost_policy(scn: Scenario, intr: Intrinsics) -> LostPolicy:
-    """The scenario's ``faults.on_lost`` policy; with ``camera.pan.mode: fixed`` the pan does not search."""
-    f = scn.faults
-    rate = f.search_rate if scn.camera.pan.mode == "track" else 0.0
+def lost_policy(f: Faults, intr: Intrinsics, *, pan_tracks: bool = True) -> LostPolicy:
+    """The ``faults.on_lost`` policy of ``f``; a fixed pan (``pan_tracks`` False) does not search."""
+    rate = f.search_rate if pan_tracks else 0.0
     return LostPolicy(f.on_lost, rate, float(intr.cx))
 
 
-def wrap(scn: Scenario, world: World, camera: interfaces.Camera, intr: Intrinsics) -> tuple[World, interfaces.Camera]:
-    """``world`` and ``camera`` with the scenario's faults (unchanged where it has none of their kind)."""
-    f = scn.faults
+def wrap(
+    f: Faults,
+    world: World,
+    camera: interfaces.Camera,
+    intr: Intrinsics,
+    *,
+    seed: int,
+    camera_rate_hz: float,
+    units: str,
+) -> tuple[World, interfaces.Camera]:
+    """``world`` and ``camera`` with the faults ``f`` (unchanged where it has none of their kind); ``seed`` is the
+    run's (the faults draw from :func:`fault_rng`), ``camera_rate_hz`` and ``units`` the camera's."""
     in_model = getattr(world, "wheel_scale", 1.0) == f.wheel_scale != 1.0  # the MuJoCo world's own wheels
     if f.pan_backlash > 0 or (f.wheel_scale != 1.0 and not in_model):
         world = FaultyWorld(world, f, wheel_scale=1.0 if in_model else None)
     if f.camera_faults:
-        camera = FaultyCamera(camera, f, fault_rng(scn.seed), scn.camera.rate_hz, intr, scn.camera.units)
+        camera = FaultyCamera(camera, f, fault_rng(seed), camera_rate_hz, intr, units)
     return world, camera

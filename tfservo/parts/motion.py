@@ -25,37 +25,16 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from tfservo.core.types import Segment, Vec3
 from tfservo.laws import expr, kernels
-
-if TYPE_CHECKING:
-    from tfservo.runner.build import BuildContext
-
-Vec3 = tuple[float, float, float]
 
 #: Points on [0, duration] where a non-piecewise-constant c_r is sampled for ||c_r||_max.
 CR_MAX_SAMPLES = 20001
 #: Default sub-step of FunctionMotion's midpoint integration [s].
 DEFAULT_MAX_STEP_S = 0.005
-
-
-@dataclass(frozen=True)
-class Segment:
-    """A time interval [t0, t1) [s] of a motion script; ``c_r`` its constant body velocity, or None if it varies."""
-
-    t0: float  #: start [s]
-    t1: float  #: end [s] (excluded)
-    c_r: Vec3 | None  #: the constant body velocity of F_r in F_r (m/s, m/s, rad/s), None if it varies
-    label: str = ""  #: a description, for a varying c_r
-
-    def describe(self) -> str:
-        """'c_r = (vx, vy, omega)' or the label, for figures and recordings."""
-        if self.c_r is not None:
-            return "c_r = (" + ", ".join(f"{c:g}" for c in self.c_r) + ")"
-        return self.label
 
 
 def _cover(segs: Sequence[Segment], duration: float) -> tuple[Segment, ...]:
@@ -252,31 +231,3 @@ def csv_motion(
         return (float(np.interp(tq, t, cols[0])), float(np.interp(tq, t, cols[1])), float(np.interp(tq, t, cols[2])))
 
     return FunctionMotion(function, float(t[-1]), max_step_s, f"c_r from {Path(path).name}", tuple(float(v) for v in t))
-
-
-def make_segments(ctx: BuildContext) -> SegmentsMotion:
-    """``target.motion`` of kind ``segments`` (or a plain list): piecewise-constant c_r."""
-    spec = ctx.scenario.target.motion
-    from tfservo.runner.scenario import SegmentsSpec
-
-    assert isinstance(spec, SegmentsSpec)
-    return SegmentsMotion.from_untils([(seg.until, seg.c_r) for seg in spec.segments])
-
-
-def make_expression(ctx: BuildContext) -> FunctionMotion:
-    """``target.motion`` of kind ``expression``: c_r components as expressions of t."""
-    spec = ctx.scenario.target.motion
-    from tfservo.runner.scenario import ExpressionSpec
-
-    assert isinstance(spec, ExpressionSpec)
-    until = spec.until if spec.until is not None else math.inf
-    return expression_motion(spec.c_r, until=until, max_step_s=spec.max_step_s)
-
-
-def make_csv(ctx: BuildContext) -> SegmentsMotion | FunctionMotion:
-    """``target.motion`` of kind ``csv``: c_r sampled in a file, held or interpolated."""
-    spec = ctx.scenario.target.motion
-    from tfservo.runner.scenario import CsvSpec
-
-    assert isinstance(spec, CsvSpec)
-    return csv_motion(Path(spec.file), interpolation=spec.interpolation, max_step_s=spec.max_step_s)

@@ -4,7 +4,7 @@ Per marker colour c, each pixel gets the colour-dominance weight w = I_c - max(o
 at 0. For a saturated marker blended (anti-aliasing, multisampling) with any neutral background (grey floor,
 black sky, grey post), w equals the pixel's coverage by the marker, so the weighted centroid is the sub-pixel
 centroid of the marker's image. Pixel centres are at integer + 0.5, the convention of
-``tfservo.laws.sensor.Intrinsics`` and of MuJoCo's camprojection sensor (u = c_x - f_x s with c_x = W / 2).
+``tfservo.core.types.Intrinsics`` and of MuJoCo's camprojection sensor (u = c_x - f_x s with c_x = W / 2).
 
 A marker is reported INVALID (never guessed) when: no blob; the blob is too small (far, or mostly occluded);
 it touches the image border (clipped); several significant blobs of its colour exist (split by an occluder or

@@ -28,10 +28,10 @@ import numpy as np
 from tfservo.laws import kernels, sensor
 from tfservo.laws.sensor import IMAGE_BORDER_PX, MIN_MARKER_AREA_PX
 from tfservo.parts.calibration import Calibration
-from tfservo.parts.camera import marker_radius
 from tfservo.parts.control import PanTracker, TFController
 from tfservo.parts.estimators import ModelBasedEstimator, ModelFreeEstimator, TrueEstimator
 from tfservo.runner import metrics, theory
+from tfservo.runner.adapters import marker_radius
 from tfservo.runner.build import build
 from tfservo.runner.scenario import Scenario
 from tfservo.runner.trajectory import COLUMNS, INDEX, Trajectory

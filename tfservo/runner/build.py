@@ -2,7 +2,10 @@
 
 Order: motion -> world -> camera -> (world at the reference) -> estimator (the model-free one calibrates through
 the world and camera here) -> controller -> pan control -> (world at the initial pose). Each factory receives the
-:class:`BuildContext`, which holds what was built before it.
+:class:`BuildContext`, which holds what was built before it; the built-in factories are
+:mod:`tfservo.runner.adapters`. The :class:`Simulation` gets the parts and the scenario's numbers (control period,
+duration, camera period, ...), not the scenario; the :class:`tfservo.runner.observers.MetricsObserver` that checks
+the run against the scenario's ``expect:`` is made here too.
 """
 
 from __future__ import annotations
@@ -15,12 +18,14 @@ from typing import Any
 import numpy as np
 
 from tfservo.core.interfaces import Camera, Controller, Estimator, Motion, OracleEstimator, PanControl, World
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2, sensor
 from tfservo.parts import faults
 from tfservo.parts.calibration import Calibration
 from tfservo.parts.camera import LowPass
 from tfservo.parts.control import PanTracker
 from tfservo.runner import theory
+from tfservo.runner.observers import MetricsObserver
 from tfservo.runner.registry import REGISTRY
 from tfservo.runner.scenario import Scenario
 from tfservo.runner.simulation import Simulation
@@ -38,7 +43,7 @@ class BuildContext:
     scenario: Scenario  #: the validated scenario
     rng: np.random.Generator  #: the run's random generator (camera noise, then calibration)
     geometry: sensor.Geometry  #: the world's geometry: target triangle, g_tr, camera mount [m, rad]
-    intrinsics: sensor.Intrinsics  #: the world's camera image [px, deg]
+    intrinsics: Intrinsics  #: the world's camera image [px, deg]
     log: Callable[[str], None] = print  #: where build messages go
     motion: Motion | None = None  #: built first
     world: World | None = None  #: built second
@@ -52,12 +57,12 @@ def geometry(scn: Scenario) -> sensor.Geometry:
     return sensor.Geometry(t.a, t.b, (t.g_tr[0], t.g_tr[1], t.g_tr[2]), d, lateral)
 
 
-def intrinsics(scn: Scenario) -> sensor.Intrinsics:
+def intrinsics(scn: Scenario) -> Intrinsics:
     """The camera image: width, height [px] and horizontal field of view [deg]."""
-    return sensor.Intrinsics(scn.camera.width, scn.camera.height, scn.camera.fovx_deg)
+    return Intrinsics(scn.camera.width, scn.camera.height, scn.camera.fovx_deg)
 
 
-def _signal_star(scn: Scenario, geom: sensor.Geometry, intr: sensor.Intrinsics) -> np.ndarray:
+def _signal_star(scn: Scenario, geom: sensor.Geometry, intr: Intrinsics) -> np.ndarray:
     """s* = phi_s(0, xi*) in scenario units (the signal at the reference), from the world's geometry."""
     s = sensor.phi_s(np.zeros(3), scn.camera.pan.xi_star, geom)
     return intr.to_pixels(s) if scn.camera.units == "pixels" else s
@@ -140,9 +145,11 @@ def _build(
     g_om0 = se2.compose(np.zeros(3), np.asarray(scn.robot.initial_error, dtype=float))
     ctx.world.reset(np.zeros(3), g_om0, scn.robot.initial_xi)
     lowpass = LowPass(scn.camera.lowpass_hz) if scn.camera.lowpass_hz else None
-    run_world, run_camera = faults.wrap(scn, ctx.world, ctx.camera, ctx.intrinsics)  # after the calibration
+    f, cam = scn.faults, scn.camera
+    run_world, run_camera = faults.wrap(  # after the calibration
+        f, ctx.world, ctx.camera, ctx.intrinsics, seed=scn.seed, camera_rate_hz=cam.rate_hz, units=cam.units
+    )
     return Simulation(
-        scn,
         run_world,
         run_camera,
         estimator,
@@ -150,13 +157,20 @@ def _build(
         pan,
         ctx.motion,
         ctx.geometry,
+        dt=1.0 / scn.controller.rate_hz,
+        duration=scn.duration,
+        camera_period_s=1.0 / cam.rate_hz,
+        max_lost_s=cam.max_lost_s,
+        feedforward=scn.controller.feedforward,
         calibration=cal,
         lowpass=lowpass,
         theory=th,
         prior=prior,
         build_s=time.perf_counter() - t0,
         log=ctx.log,
-        on_lost=faults.lost_policy(scn, ctx.intrinsics),
+        on_lost=faults.lost_policy(f, ctx.intrinsics, pan_tracks=cam.pan.mode == "track"),
+        metrics_observer=MetricsObserver(scn),
+        scenario=scn,
     )
 
 

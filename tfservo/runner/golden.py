@@ -36,12 +36,9 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from tfservo.runner.simulation import Result
 
 #: Fractions of the run's duration at which the trajectory is stored (the nearest control step).
 TIME_FRACTIONS = (0.0, 0.1, 0.25, 0.5, 0.75, 1.0)
@@ -293,13 +290,37 @@ def reference_env(scenario_file: Path | None, name: str, form: str) -> dict[str,
     return env
 
 
+class FinishedRun(Protocol):
+    """What :func:`for_suite` reads of a run's :class:`tfservo.Result`."""
+
+    @property
+    def trajectory(self) -> Any:
+        """The trajectory (a mapping of columns)."""
+        ...
+
+    @property
+    def metrics(self) -> Mapping[str, Any]:
+        """metrics.json."""
+        ...
+
+    @property
+    def error(self) -> str | None:
+        """Why the run failed, or None."""
+        ...
+
+    @property
+    def interrupted(self) -> bool:
+        """Whether it was stopped."""
+        ...
+
+
 def for_suite(
     scenario_file: Path,
     name: str,
     *,
     ci: bool,
     overrides: Sequence[str],
-    result: Result | None,
+    result: FinishedRun | None,
     update: bool = False,
 ) -> Outcome:
     """The suite's hook (:func:`tfservo.apps.suite.run_suite`): compare (or ``update``) one scenario's run in its form

@@ -22,7 +22,8 @@ decorator::
 
 or, from an installed package, with an entry point in the group ``tfservo.<category>`` (e.g.
 ``[project.entry-points."tfservo.estimator"] my_estimator = "mypkg.module:MyEstimator"``), loaded on first use.
-Built-ins are registered by import path, so looking a name up never imports MuJoCo.
+Built-ins are registered by import path (their factories are :mod:`tfservo.runner.adapters`'), so looking a name
+up never imports MuJoCo.
 """
 
 from __future__ import annotations
@@ -38,20 +39,23 @@ F = TypeVar("F", bound=Factory)
 
 _BUILTINS: dict[str, dict[str, str]] = {
     "world": {
-        "kinematic": "tfservo.parts.worlds.kinematic:make_world",
-        "mujoco": "tfservo.parts.worlds.mujoco_world:make_world",
+        "kinematic": "tfservo.runner.adapters:make_kinematic",
+        "mujoco": "tfservo.runner.adapters:make_mujoco",
     },
-    "camera": {"projection": "tfservo.parts.camera:make_projection", "rendered": "tfservo.parts.camera:make_rendered"},
+    "camera": {
+        "projection": "tfservo.runner.adapters:make_projection",
+        "rendered": "tfservo.runner.adapters:make_rendered",
+    },
     "estimator": {
-        "model_free": "tfservo.parts.estimators:make_model_free",
-        "model_based": "tfservo.parts.estimators:make_model_based",
-        "true": "tfservo.parts.estimators:make_true",
+        "model_free": "tfservo.runner.adapters:make_model_free",
+        "model_based": "tfservo.runner.adapters:make_model_based",
+        "true": "tfservo.runner.adapters:make_true",
     },
-    "controller": {"tf": "tfservo.parts.control:make_tf"},
+    "controller": {"tf": "tfservo.runner.adapters:make_tf"},
     "motion": {
-        "segments": "tfservo.parts.motion:make_segments",
-        "expression": "tfservo.parts.motion:make_expression",
-        "csv": "tfservo.parts.motion:make_csv",
+        "segments": "tfservo.runner.adapters:make_segments",
+        "expression": "tfservo.runner.adapters:make_expression",
+        "csv": "tfservo.runner.adapters:make_csv",
     },
 }
 

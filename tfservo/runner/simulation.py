@@ -2,7 +2,7 @@
 
 At the control rate (docs/design.rst, "One run"): a camera frame when one is due (camera rate) -> estimate
 (eq. 14/15) -> control (eqs. 12, 13, 16) -> pan (eq. 23) -> apply, advance. Metrics, progress, files and
-recordings are :class:`tfservo.core.interfaces.Observer` objects that watch it; the run's :class:`Result` carries the
+recordings are :class:`Observer` objects that watch it; the run's :class:`Result` carries the
 trajectory, the metrics and the ``expect:`` checks. Build one with :func:`tfservo.build`::
 
     sim = tfservo.build(tfservo.load_scenario("scenarios/fig4_pan_fixed_target.yaml"))
@@ -16,21 +16,22 @@ import math
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
 
-from tfservo.core.interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
+from tfservo.core.interfaces import Camera, Controller, Estimator, Motion, OracleEstimator, PanControl, World
+from tfservo.core.types import ControlOutput, Measurement, Step
 from tfservo.laws import kernels
 from tfservo.laws.sensor import Geometry
 from tfservo.parts.calibration import Calibration, EstimationError
-from tfservo.parts.camera import LowPass, Measurement
-from tfservo.parts.control import ControlOutput
+from tfservo.parts.camera import LowPass
 from tfservo.parts.faults import LostPolicy
-from tfservo.runner.outputs import AtomicFile, RunDir, atomic_path, strict_json, write_text_atomic
-from tfservo.runner.scenario import Scenario
-from tfservo.runner.trajectory import Trajectory, csv_header, format_rows
+from tfservo.runner.metrics import checks_ok
+from tfservo.runner.trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from tfservo.runner.scenario import Scenario
 
 #: Rows preallocated for the in-memory trajectory at most (it doubles beyond): a huge duration costs nothing upfront.
 _PREALLOCATE_ROWS = 1 << 16
@@ -45,34 +46,6 @@ class RunFailed(RuntimeError):
     """The run itself failed (target lost too long, non-finite state); the outputs so far are kept."""
 
 
-@dataclass(slots=True)
-class Step:
-    """One control step at time ``t`` [s] (a row of the trajectory; frames as in docs/design.rst)."""
-
-    i: int  #: step index, t = i dt
-    t: float  #: time [s]
-    g: np.ndarray  #: true tracking error g = g_rm, the robot F_m in the reference F_r (x [m], y [m], theta [rad])
-    g_hat: np.ndarray  #: the estimator's g_hat, same frames and units
-    z_hat: np.ndarray  #: z_hat = g_hat f(alpha)^-1 (m, m, rad)
-    alpha: float  #: the transverse-function state the command was computed with [rad]
-    xi: float  #: measured pan angle [rad]
-    v1: float  #: forward speed command [m/s]
-    v2: float  #: yaw rate command [rad/s]
-    v_xi: float  #: pan rate command [rad/s]
-    s: np.ndarray  #: signal (l, m, r) held at t, scenario units
-    g_om: np.ndarray  #: true robot pose F_m in the world F_o (m, m, rad)
-    g_or: np.ndarray  #: reference pose F_r in the world F_o (m, m, rad)
-    est_error: float  #: estimation error ||g g_hat^-1|| (SE(2) norm, m and rad)
-    n_valid: int  #: points valid in the latest frame
-    saturated: bool  #: whether the command was scaled down to the limits
-    frame: Measurement | None  #: the camera frame taken at this step, if any
-    values: tuple[float, ...]  #: the trajectory row (COLUMNS order)
-
-    def row(self) -> tuple[float, ...]:
-        """Values in :data:`tfservo.runner.trajectory.COLUMNS` order."""
-        return self.values
-
-
 def json_default(v: Any) -> Any:
     """``json.dumps(default=...)`` for numpy scalars and arrays (metrics.json, sweep tables)."""
     if isinstance(v, np.generic):
@@ -84,20 +57,22 @@ def json_default(v: Any) -> Any:
 
 @dataclass
 class Result:
-    """What a run produced: the trajectory, the metrics (metrics.json) and the ``expect:`` checks.
+    """What a run produced, a plain value: the trajectory, the metrics (metrics.json) and the ``expect:`` checks.
 
     ``error`` is the reason a run failed (None when it completed); ``interrupted`` is True after Ctrl-C, SIGTERM
-    or SIGHUP; ``output_errors`` lists the outputs that could not be written after the loop (``"figure.png:
-    OSError: ..."``; the others were written). ``trajectory`` holds every step, or every ``stride``-th of a long
-    run (``Trajectory.max_rows``).
+    or SIGHUP; ``output_errors`` lists the outputs that could not be written (``"figure.png: OSError: ..."``; the
+    others were written). ``trajectory`` holds every step, or every ``stride``-th of a long run
+    (``Trajectory.max_rows``). ``scenario`` is the scenario the builder made the run from (None for a simulation
+    assembled by hand); the loop never reads it. Writing a run directory is the application's:
+    :func:`tfservo.save_result` (:class:`tfservo.apps.rundir.RunWriter`).
     """
 
-    scenario: Scenario
     trajectory: Trajectory
     metrics: dict[str, Any]
     error: str | None = None
     interrupted: bool = False
     output_errors: list[str] = field(default_factory=list)
+    scenario: Scenario | None = None
 
     @property
     def checks(self) -> list[dict[str, Any]]:
@@ -110,8 +85,6 @@ class Result:
         """The run completed and no check failed (vacuously true without checks; a check the run could not
         evaluate, status ``not_evaluated``, is not a failure: :func:`tfservo.runner.metrics.checks_ok` with
         ``strict``)."""
-        from tfservo.runner.metrics import checks_ok
-
         return self.error is None and not self.interrupted and checks_ok(self.checks)
 
     def mark_interrupted(self, reason: str, stage: str) -> None:
@@ -122,71 +95,37 @@ class Result:
         self.metrics["error"] = self.error
         self.metrics.setdefault("stopped_in", stage)
 
-    def save(
-        self, out_dir: Path | str, *, trajectory: bool = True, figure: bool | None = None, metrics: bool = True
-    ) -> Path:
-        """Write ``scenario.resolved.yaml``, ``trajectory.csv``, ``figure.png`` and ``metrics.json`` to ``out_dir``.
 
-        ``trajectory=False`` skips the CSV (a :class:`tfservo.runner.observers.TrajectoryWriter` streamed it already);
-        ``figure`` defaults to the scenario's ``recording.figure``; ``metrics=False`` leaves metrics.json to a
-        later :meth:`write_metrics`. The recording is an observer's (:class:`tfservo.runner.observers.RerunRecorder`).
-        Every file is written to a temporary name, then renamed (:mod:`tfservo.runner.outputs`); a file that cannot be
-        written is listed in :attr:`output_errors` and the others are still written; metrics.json comes last and
-        lists them. Unless this process holds ``out_dir`` already (:func:`tfservo.apps.api.run_scenario` writing its
-        run there), the directory is locked meanwhile (:class:`tfservo.runner.outputs.RunDir`: another process writing
-        there is an :class:`tfservo.runner.outputs.OutputError`) and the files this call writes, and a figure.png it
-        does not, are cleared first (no stale figure beside the new metrics).
-        """
-        out = Path(out_dir)
-        if RunDir.is_held(out):
-            return self._save(out, trajectory, figure, metrics)
-        names = ["scenario.resolved.yaml", "figure.png"]
-        names += ["trajectory.csv"] if trajectory else []
-        names += ["metrics.json"] if metrics else []
-        with RunDir(out, files=tuple(names)):
-            return self._save(out, trajectory, figure, metrics)
+class Observer(Protocol):
+    """Watches a run: metrics, progress, files, recordings. Subclass :class:`tfservo.BaseObserver` for no-ops."""
 
-    def _save(self, out: Path, trajectory: bool, figure: bool | None, metrics: bool) -> Path:
-        self._try(out / "scenario.resolved.yaml", lambda p: write_text_atomic(p, self.scenario.to_yaml()))
-        if trajectory:
-            self._try(out / "trajectory.csv", self._write_csv)
-        want_figure = self.scenario.recording.figure if figure is None else figure
-        if want_figure and len(self.trajectory) > 1:
-            self._try(out / "figure.png", self._write_figure)
-        if metrics:
-            self.write_metrics(out)
-        return out
+    def on_start(self, sim: Simulation) -> None:
+        """Before the first step (the parts are built, the world is at the initial pose)."""
+        ...
 
-    def write_metrics(self, out_dir: Path | str) -> Path | None:
-        """Write ``metrics.json`` (strict JSON: null for undefined values) with :attr:`output_errors`; returns
-        its path, or None when it could not be written (then listed in :attr:`output_errors`)."""
-        path = Path(out_dir) / "metrics.json"
-        self.metrics["output_errors"] = list(self.output_errors)
-        ok = self._try(path, lambda p: write_text_atomic(p, strict_json(self.metrics)))
-        return path if ok else None
+    def on_frame(self, t: float, frame: Measurement) -> None:
+        """A camera frame taken at t [s] (before it is used)."""
+        ...
 
-    def _try(self, path: Path, write: Callable[[Path], object]) -> bool:
-        try:
-            write(path)
-            return True
-        except Exception as e:  # one output failing must not lose the others (issue 10, item 5)
-            self.output_errors.append(f"{path.name}: {type(e).__name__}: {e}")
-            return False
+    def on_step(self, step: Step) -> None:
+        """One control step done (its row of the trajectory)."""
+        ...
 
-    def _write_csv(self, path: Path) -> None:
-        f = AtomicFile(path)
-        try:
-            f.fh.write(csv_header() + format_rows(self.trajectory.array()))
-        except BaseException:
-            f.discard()
-            raise
-        f.commit()
+    def on_event(self, t: float, level: str, text: str) -> None:
+        """Something happened at t [s]: level ``info``, ``warn`` or ``error``."""
+        ...
 
-    def _write_figure(self, path: Path) -> None:
-        from tfservo.apps.figures import plot_result
+    def on_finish(self, result: Result) -> None:
+        """The run ended (completed, failed or interrupted); ``result`` holds metrics and checks."""
+        ...
 
-        with atomic_path(path) as tmp:
-            plot_result(self, tmp)
+
+class RunMetrics(Observer, Protocol):
+    """The observer that makes ``Result.metrics`` (:class:`tfservo.runner.observers.MetricsObserver`)."""
+
+    def metrics(self, sim: Simulation, *, wall_s: float, error: str | None, interrupted: bool) -> dict[str, Any]:
+        """metrics.json of the run so far, with the ``expect:`` checks."""
+        ...
 
 
 class StageClock:
@@ -221,14 +160,19 @@ class StageClock:
 class Simulation:
     """The control loop over its parts; each part is replaceable (see :func:`tfservo.build`).
 
+    It takes its parts and plain numbers, never a scenario (:func:`tfservo.build` turns one into these): the
+    control period ``dt`` [s], the simulated ``duration`` [s] (``n_steps`` = round(duration / dt) steps after the
+    one at t = 0), the camera's frame period ``camera_period_s`` [s], ``max_lost_s`` [s] (the run fails when the
+    target is lost longer), ``feedforward`` (the controller is told the reference's c_r, eq. 16).
+
     ``theory``: the values known before the run (eps_f, k, sigma_min_C_bar, k_s, cr_max, eps_bar, and the a-priori
     bounds of :func:`tfservo.runner.theory.bound_names` with a ``prior`` summary); ``build_s``:
     seconds spent building (calibration included), counted in the run's wall time. Observers attached with
-    :meth:`start` (or :meth:`run`) see every frame, step and event; the first is always the
-    :class:`tfservo.runner.observers.MetricsObserver` that makes ``Result.metrics``.
+    :meth:`start` (or :meth:`run`) see every frame, step and event; the first is always ``metrics_observer``
+    (:class:`tfservo.runner.observers.MetricsObserver`, which the builder makes) when given: it makes
+    ``Result.metrics``. ``scenario`` is a label handed to the Result (the loop never reads it).
     """
 
-    scenario: Scenario
     world: World
     camera: Camera
     estimator: Estimator | OracleEstimator
@@ -236,6 +180,11 @@ class Simulation:
     pan: PanControl
     motion: Motion
     geometry: Geometry
+    dt: float  #: the control period [s]
+    duration: float  #: simulated time [s]: the last step is at t = n_steps dt
+    camera_period_s: float  #: time between camera frames [s]
+    max_lost_s: float = 1.0  #: the run fails once the target has been lost longer than this [s]
+    feedforward: bool = False  #: give the controller the reference's body velocity c_r(t) (eq. 16)
     calibration: Calibration | None = None
     lowpass: LowPass | None = None
     theory: dict[str, Any] = field(default_factory=dict)
@@ -249,21 +198,18 @@ class Simulation:
     #: rows the in-memory :attr:`trajectory` holds at most (evenly decimated beyond, ``Trajectory.max_rows``);
     #: None: every step. The metrics see every step either way (:class:`tfservo.runner.metrics.RunningMetrics`).
     trajectory_max_rows: int | None = None
+    metrics_observer: RunMetrics | None = None  #: makes ``Result.metrics`` (None: only the run's state)
+    scenario: Scenario | None = None  #: what the run was built from: a label for the Result, never read here
 
     def __post_init__(self) -> None:
-        from tfservo.runner.observers import MetricsObserver
-
-        rate = self.scenario.controller.rate_hz
-        self.dt = 1.0 / rate
-        self.n_steps = int(round(self.scenario.duration * rate))
+        self.n_steps = int(round(self.duration / self.dt))
         self.trajectory = Trajectory(min(self.n_steps + 1, _PREALLOCATE_ROWS))  # grows as needed
-        self.metrics_observer = MetricsObserver()
-        self.observers: list[Observer] = [self.metrics_observer]
+        self.observers: list[Observer] = [] if self.metrics_observer is None else [self.metrics_observer]
         self.i = 0
         self.saturated_steps = 0
         self.estimator_failures = 0
         self.lost_frames = 0
-        self._cam_period = 1.0 / self.scenario.camera.rate_hz
+        self._cam_period = self.camera_period_s
         self._next_frame_t = 0.0
         self._last_frame_t: float | None = None
         self._last_valid_t = 0.0
@@ -274,7 +220,7 @@ class Simulation:
         self._out: ControlOutput | None = None  # the latest command
         self._warnings: dict[str, int] = {}
         # events: the c_r segments still to start (t0 [s], description), saturation and target-loss states
-        self._segments_ahead = [(seg.t0, seg.describe()) for seg in self.motion.segments(self.scenario.duration)]
+        self._segments_ahead = [(seg.t0, seg.describe()) for seg in self.motion.segments(self.duration)]
         self._saturated = False
         self._saturation_changes = 0
         self._lost_since: float | None = None
@@ -362,7 +308,7 @@ class Simulation:
             t0, text = self._segments_ahead.pop(0)
             if t0 > 0.0:  # the first segment is the scenario's start, no change
                 self.event(t, "info", f"c_r segment from t = {t0:g} s: {text}")
-        c_r_ff = self.motion.c_r(t) if self.scenario.controller.feedforward else None
+        c_r_ff = self.motion.c_r(t) if self.feedforward else None
         if policy == "stop" and self._out is not None:  # the platform stops, alpha and z_hat are held
             out = ControlOutput(0.0, 0.0, 0.0, self._out.z_hat, self._out.alpha, False)
         else:
@@ -468,7 +414,7 @@ class Simulation:
             self._loss_event(t, f"target lost ({self._n_valid}/3 points valid)", "warn")
         if self._s_held is None:
             raise RunFailed(f"target not fully visible in the first camera frame ({self._n_valid}/3 points)")
-        max_lost_s = self.scenario.camera.max_lost_s
+        max_lost_s = self.max_lost_s
         if t - self._last_valid_t > max_lost_s:
             raise RunFailed(f"target lost for more than camera.max_lost_s = {max_lost_s} s at t = {t:.2f} s")
         return meas
@@ -508,10 +454,13 @@ class Simulation:
         finally:
             self._check_warnings(self.t)
         wall_s = self.build_s + time.perf_counter() - self._t_start
-        metrics = self.metrics_observer.metrics(self, wall_s=wall_s, error=error, interrupted=interrupted)
+        if self.metrics_observer is not None:
+            metrics = self.metrics_observer.metrics(self, wall_s=wall_s, error=error, interrupted=interrupted)
+        else:
+            metrics = {"error": error, "interrupted": interrupted, "wall_s": wall_s}
         if interrupted:
             metrics["stopped_in"] = "loop"
-        self._result = Result(self.scenario, self.trajectory, metrics, error, interrupted, self.output_errors)
+        self._result = Result(self.trajectory, metrics, error, interrupted, self.output_errors, self.scenario)
         for obs in self.observers:
             try:
                 obs.on_finish(self._result)

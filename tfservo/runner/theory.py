@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from tfservo.core.interfaces import Motion, OracleEstimator
+from tfservo.core.types import Intrinsics
 from tfservo.laws import kernels, se2, sensor
 from tfservo.parts.control import PanTracker, Saturation, TFController, decay_rate
 from tfservo.parts.estimators import ModelBasedEstimator, ModelFreeEstimator
@@ -327,7 +328,7 @@ class EstimatorMap:
 
     kind: str  #: which estimator
     geometry: sensor.Geometry  #: the world's geometry (the sensor)
-    intrinsics: sensor.Intrinsics  #: the world's camera
+    intrinsics: Intrinsics  #: the world's camera
     units: str  #: the signal's units, ``metric`` or ``pixels``
     xi_star: float  #: xi* [rad]
     track: bool  #: the pan law: True keeps the middle point on s_m* (eq. 23 at rest), False holds xi = xi*
@@ -425,7 +426,7 @@ def estimator_map(
     estimator: object,
     pan: object,
     geometry: sensor.Geometry,
-    intrinsics: sensor.Intrinsics,
+    intrinsics: Intrinsics,
 ) -> EstimatorMap | None:
     """The :class:`EstimatorMap` of a built scenario's parts; None for an estimator of unknown structure."""
     units = scn.camera.units
@@ -584,7 +585,7 @@ def prior(
     pan: object,
     motion: Motion,
     geometry: sensor.Geometry,
-    intrinsics: sensor.Intrinsics,
+    intrinsics: Intrinsics,
     sampling: Sampling = BUILD_SAMPLING,
 ) -> dict[str, Any]:
     """Everything known before the run (module docstring), JSON-ready: sections ``transverse``, ``gain``,
@@ -724,7 +725,7 @@ def _settle_time(scn: Scenario) -> float:
 
 
 def _calibration_quality(
-    est: ModelFreeEstimator, scn: Scenario, geometry: sensor.Geometry, intr: sensor.Intrinsics
+    est: ModelFreeEstimator, scn: Scenario, geometry: sensor.Geometry, intr: Intrinsics
 ) -> dict[str, Any]:
     """||I - J_hat^-1 J|| with J = sensor.jacobians at (0, xi*) (scenario units), and the pan Jacobian's error."""
     cal = est.calibration

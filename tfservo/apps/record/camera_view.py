@@ -41,7 +41,8 @@ import rerun as rr
 
 from tfservo.apps import style
 from tfservo.apps.record.common import CAMERA_IMAGE, CAMERA_MARGIN_PX, time_index
-from tfservo.laws.sensor import POINT_NAMES, Intrinsics
+from tfservo.core.types import Intrinsics
+from tfservo.laws.sensor import POINT_NAMES
 
 # Camera images in flight on the encoder thread before a new one waits (bounds memory).
 MAX_PENDING_IMAGES = 6

@@ -35,8 +35,9 @@ from tfservo.apps.record.common import StepRows, application_id, row_values
 from tfservo.apps.record.documents import Documents, check_status
 from tfservo.apps.record.scene import Scene
 from tfservo.apps.record.timeseries import BOUND_CHECK, BOUND_IDEAL, BoundLine, TimeSeries
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2
-from tfservo.laws.sensor import Geometry, Intrinsics, phi_s, points_in_camera
+from tfservo.laws.sensor import Geometry, phi_s, points_in_camera
 
 # Rows buffered before a column batch is sent (file only / live viewer attached). A file gets one chunk per
 # entity for runs up to 4096 steps (a 90 s run at 30 Hz is 2700): `rerun rrd optimize` finds little to merge.

@@ -47,8 +47,9 @@ from tfservo.apps.record.common import (
     quat_z,
     time_index,
 )
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2
-from tfservo.laws.sensor import POINT_NAMES, Geometry, Intrinsics
+from tfservo.laws.sensor import POINT_NAMES, Geometry
 
 
 class _Body(NamedTuple):

@@ -34,7 +34,7 @@ import rerun as rr
 
 from tfservo.apps import style
 from tfservo.apps.record.common import C_POINTS, Color, StepRows, dashed, time_index
-from tfservo.laws.sensor import Intrinsics
+from tfservo.core.types import Intrinsics
 
 #: The norm plot's origin (the default blueprint shows it twice: near the bounds, and over its whole range).
 NORM = "timeseries/norm"

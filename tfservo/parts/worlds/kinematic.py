@@ -7,16 +7,12 @@ exactly (eqs. 3-4); the reference follows its piecewise-constant c_r the same wa
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from tfservo.core.interfaces import Motion
+from tfservo.core.types import CommandLimits
 from tfservo.laws import kernels, se2, sensor
-from tfservo.parts.worlds.base import CommandLimits
-
-if TYPE_CHECKING:
-    from tfservo.runner.build import BuildContext
 
 
 class KinematicWorld:
@@ -101,12 +97,3 @@ class KinematicWorld:
 
     def close(self) -> None:
         """Nothing to free."""
-
-
-def make_world(ctx: BuildContext) -> KinematicWorld:
-    """``backend: kinematic``: the ideal unicycle with the analytic sensor."""
-    if ctx.scenario.camera.sensor not in (None, "projection"):
-        raise ValueError("camera.sensor: the kinematic backend has only the projection sensor")
-    if ctx.motion is None:
-        raise ValueError("the world needs the target motion: build it first")
-    return KinematicWorld(ctx.geometry, ctx.motion)

@@ -21,7 +21,6 @@ Importing this module has no side effects: mujoco is imported on first use by :f
 from __future__ import annotations
 
 import bisect
-import dataclasses
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -31,18 +30,17 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from tfservo.core.interfaces import Motion
+from tfservo.core.types import CommandLimits, Intrinsics
 from tfservo.laws import kernels, se2
-from tfservo.laws.sensor import Geometry, Intrinsics
+from tfservo.laws.sensor import Geometry
 from tfservo.parts.motion import SegmentsMotion
 from tfservo.parts.worlds import gl
-from tfservo.parts.worlds.base import CommandLimits
 from tfservo.parts.worlds.physics import PhysicsParams, RobotParams
 
 if TYPE_CHECKING:
     import mujoco
 
     from tfservo.parts import vision
-    from tfservo.runner.build import BuildContext
 
 __all__ = [
     "CommandLimits",
@@ -190,6 +188,12 @@ def _yaw_quat(theta: float) -> np.ndarray:
 def _planar(xpos: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """SE(2) projection (x, y, yaw) of a frame whose heading is the world vector ``axis``."""
     return np.array([xpos[0], xpos[1], math.atan2(axis[1], axis[0])])
+
+
+def model_wheel_radius() -> float:
+    """The wheel radius [m] of the MJCF model as shipped (its ``wheel_radius`` numeric)."""
+    spec = load_mujoco().MjSpec.from_file(str(model_dir() / SCENE_FILE))
+    return _numeric(spec, NUMERIC_WHEEL_RADIUS)
 
 
 def _numeric(spec: mujoco.MjSpec, name: str) -> float:
@@ -607,7 +611,7 @@ class _TargetSteps:
 
 
 class MujocoWorld:
-    """World protocol (tfservo.parts.worlds.base.World) on a MuJoCo simulation. Angles rad, lengths m, times s.
+    """World protocol (tfservo.core.interfaces.World) on a MuJoCo simulation. Angles rad, lengths m, times s.
 
     ``apply`` holds commands (zero-order hold); ``advance(dt)`` runs round(dt / timestep) physics steps, with
     the step count taken from the accumulated requested time so simulated time never drifts from ``t`` by more
@@ -962,41 +966,3 @@ class MujocoWorld:
     def _wheel_angles(self) -> tuple[float, float]:
         """Wheel joint angles (left, right) [rad], positive rolling forward."""
         return self._qpos.item(self._wheel_adr[0]), self._qpos.item(self._wheel_adr[1])
-
-
-def make_world(ctx: BuildContext) -> MujocoWorld:
-    """``backend: mujoco``: the MJCF robot and scene, edited to the scenario (geometry, camera, ``physics:``).
-
-    ``faults.wheel_scale`` != 1 (tfservo/faults.py): the model's wheels get that times the radius the controller
-    and the odometry use (``params.wheel_radius``), so the wheel speeds commanded for (v1, v2) drive the robot
-    ``wheel_scale`` times as fast and the odometry is off by as much, from the calibration on.
-    """
-    scn = ctx.scenario
-    c = scn.camera
-    if ctx.motion is None:
-        raise ValueError("the world needs the target motion: build it first")
-    g0 = np.asarray(scn.robot.initial_error, dtype=float)
-    physics, scale = scn.physics, scn.faults.wheel_scale
-    r_controller = None
-    if scale != 1.0:
-        r_controller = physics.wheel_radius
-        if r_controller is None:
-            spec = load_mujoco().MjSpec.from_file(str(model_dir() / SCENE_FILE))
-            r_controller = _numeric(spec, NUMERIC_WHEEL_RADIUS)
-        physics = dataclasses.replace(physics, wheel_radius=r_controller * scale)
-    world = MujocoWorld(
-        ctx.geometry,
-        ctx.intrinsics,
-        ctx.motion,
-        physics,
-        render=(c.sensor or "rendered") == "rendered",
-        msaa_samples=c.msaa_samples,
-        shadows=c.shadows,
-        scene=c.scene,
-        marker_radius=scn.target.marker_radius,
-        views={"the robot's initial pose": g0},
-    )
-    if r_controller is not None:
-        world.params = dataclasses.replace(world.params, wheel_radius=r_controller)
-        world.wheel_scale = scale
-    return world
