@@ -327,12 +327,12 @@ def test_unexpected_error_exit_3_with_error_log(capsys, tmp_path, monkeypatch):
 
 def test_a_failure_after_the_loop_is_exit_3_not_2(capsys, tmp_path, monkeypatch):
     """A full disk while writing metrics.json (after the loop): the run failed, it was not bad input."""
-    from tfservo.runner import simulation
+    from tfservo.apps import rundir
 
     def full(self, *a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(simulation.Result, "save", full)
+    monkeypatch.setattr(rundir.RunWriter, "finish", full)
     rc, err = run_cli(capsys, "run", FIG4, "--out", tmp_path / "o", *FAST)
     assert rc == 3 and "unexpected OSError" in err and "No space left on device" in err
     assert len(errors(err)) == 1 and "Traceback" not in err

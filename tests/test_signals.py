@@ -27,14 +27,14 @@ _CHILD = r"""
 import os, sys, time
 from pathlib import Path
 stage, mark = os.environ["STOP_AT"], Path(os.environ["MARK"])
-import tfservo.parts.estimators, tfservo.apps.figures, tfservo.runner.simulation
+import tfservo.runner.adapters, tfservo.apps.figures, tfservo.runner.simulation
 if stage == "build":
-    orig_cal = tfservo.parts.estimators.calibrate
+    orig_cal = tfservo.runner.adapters.calibrate
     def calibrate(*a, **k):
         mark.touch()
         time.sleep(30)  # the signal interrupts this (the build raises on a signal)
         return orig_cal(*a, **k)
-    tfservo.parts.estimators.calibrate = calibrate
+    tfservo.runner.adapters.calibrate = calibrate
 elif stage == "loop":
     orig_step = tfservo.runner.simulation.Simulation.step
     def step(self):

@@ -29,9 +29,6 @@ from tfservo.runner.scenario import Scenario
 from tfservo.runner.simulation import Observer, Result
 from tfservo.runner.trajectory import csv_header, format_rows
 
-#: The files in the order a run writes them (``error.log`` is the CLI's, after an unexpected error).
-ORDER = ("scenario.resolved.yaml", "run.json", "trajectory.csv", "recording.rrd", "figure.png", "metrics.json")
-
 
 def _try(result: Result, path: Path, write: Callable[[Path], object]) -> bool:
     """Write one output; a failure is listed in ``result.output_errors`` and the others are still written."""

@@ -3,7 +3,7 @@
 Keys: ``scenario`` (its name), ``description``, ``source`` (the scenario file), ``overrides`` (the ``--set``
 strings in order, e.g. ``["duration=10"]``), ``ci`` (the ``ci:`` block was applied), ``backend``, ``duration_s``
 (the simulated time asked for), ``seed``, ``tfservo_version``, ``started_at`` (UTC, ISO 8601, to the second),
-``python``. Written first by :func:`tfservo.apps.api.run_scenario`, so a run that fails still has it.
+``python``. Written first by :class:`tfservo.apps.rundir.RunWriter`, so a run that fails still has it.
 """
 
 from __future__ import annotations
