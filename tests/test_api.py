@@ -191,6 +191,50 @@ def test_save_result_writes_the_cli_files(tmp_path):
     assert [c["name"] for c in res.checks] and res.passed
 
 
+def test_simulation_runs_on_its_numbers_not_its_scenario():
+    """The loop never reads the scenario: with the label gone the run is the same (the metrics observer holds
+    its own), and the Result then has no scenario, so writing it needs one passed."""
+    scn = _fig4("duration=3")
+    a = _quiet(scn).run()
+    sim = _quiet(scn)
+    assert (sim.dt, sim.duration, sim.n_steps, sim.camera_period_s) == (1 / 30, 3.0, 90, 1 / 30)
+    sim.scenario = None
+    b = sim.run()
+    assert_close(b.trajectory.array(), a.trajectory.array(), "exact", "without the scenario label")
+    assert b.metrics["max_norm_g_after"] == a.metrics["max_norm_g_after"] and b.scenario is None
+    with pytest.raises(ValueError, match="scenario"):
+        tfservo.save_result(b, "unused")
+
+
+def test_run_writer_owns_the_directory_for_one_run(tmp_path):
+    """RunWriter: the resolved scenario and run.json first, the streamed files from its observers, the figure
+    and metrics.json after the run; the directory is locked meanwhile and released after."""
+    scn = _fig4("duration=2", "recording.enabled=false")
+    out = tmp_path / "run"
+    (out).mkdir()
+    (out / "figure.png").write_text("an earlier run's")
+    with tfservo.RunWriter(out, scn) as w:
+        assert sorted(p.name for p in out.iterdir()) == [".tfservo.lock", "run.json", "scenario.resolved.yaml"]
+        with pytest.raises(tfservo.runner.outputs.OutputError, match="another run"):
+            tfservo.RunWriter(out, scn).__enter__()
+        res = _quiet(scn).run(observers=w.observers())
+        w.finish(res, figure=True)
+    names = {p.name for p in out.iterdir()}
+    assert names == {
+        ".tfservo.lock",
+        "run.json",
+        "scenario.resolved.yaml",
+        "trajectory.csv",
+        "figure.png",
+        "metrics.json",
+    }
+    assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
+    back = tfservo.Trajectory.read_csv(out / "trajectory.csv")
+    assert len(back) == len(res.trajectory)
+    with tfservo.RunWriter(out, scn):  # released: a second run may own it now
+        pass
+
+
 def test_trajectory_type():
     tr = tfservo.Trajectory(capacity=2)
     for i in range(5):  # grows past its capacity

@@ -3,7 +3,11 @@
 Layers, bottom to top: ``core`` < ``laws`` < ``parts`` < ``runner`` < ``apps``. A module may import its own layer
 or a lower one; ``tfservo/__init__.py`` (the public API) and ``tfservo/__main__.py`` sit above all. Every import
 counts: at module level, inside functions, under ``if TYPE_CHECKING:``. The graph is read with :mod:`ast`, so
-nothing is imported to check it.
+nothing is imported to check it. The registry's ``"module:attribute"`` strings (its built-in factories in
+:mod:`tfservo.runner.adapters`) are looked up on use, not imported by a statement, and are not edges.
+
+Counted this way, before issue 16's restructuring 20 modules formed one cycle (parts <-> builder <-> schema <->
+simulation <-> apps), 3 another (the public API, the API, run.json's version), and 19 imports pointed up.
 """
 
 from __future__ import annotations

@@ -173,6 +173,15 @@ def finite_or_none(obj: Any) -> Any:
     return finite_or_none(float(obj))
 
 
+def json_default(v: Any) -> Any:
+    """``json.dumps(default=...)`` for numpy scalars and arrays (metrics.json, sweep tables)."""
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return float(v)
+
+
 def strict_json(obj: Any) -> str:
     """Indented JSON of ``obj`` that strict parsers accept: undefined values (NaN, inf) are ``null``."""
     return json.dumps(finite_or_none(obj), indent=2, allow_nan=False) + "\n"

@@ -46,15 +46,6 @@ class RunFailed(RuntimeError):
     """The run itself failed (target lost too long, non-finite state); the outputs so far are kept."""
 
 
-def json_default(v: Any) -> Any:
-    """``json.dumps(default=...)`` for numpy scalars and arrays (metrics.json, sweep tables)."""
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    return float(v)
-
-
 @dataclass
 class Result:
     """What a run produced, a plain value: the trajectory, the metrics (metrics.json) and the ``expect:`` checks.

@@ -29,9 +29,8 @@ from tfservo.apps.sweep.report import write_report
 from tfservo.apps.sweep.spec import Sweep, SweepError, load_sweep
 from tfservo.apps.sweep.table import SweepResult, build_table, write_table
 from tfservo.core.version import __version__
-from tfservo.runner.outputs import OutputError, RunDir, StopSignals, write_text_atomic
+from tfservo.runner.outputs import OutputError, RunDir, StopSignals, json_default, write_text_atomic
 from tfservo.runner.scenario import Scenario
-from tfservo.runner.simulation import json_default
 
 #: Install hint for the optional Ray executor.
 RAY_HINT = "pip install tfservo[ray]"
