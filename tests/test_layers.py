@@ -28,7 +28,7 @@ ALLOWED_CYCLES: tuple[frozenset[str], ...] = (frozenset({"tfservo.apps.sweep", "
 
 
 def module_name(path: Path) -> str:
-    """``tfservo/parts/worlds/base.py`` -> ``tfservo.parts.worlds.base`` (a package is its ``__init__``)."""
+    """``tfservo/parts/worlds/kinematic.py`` -> ``tfservo.parts.worlds.kinematic`` (a package is its ``__init__``)."""
     parts = path.relative_to(ROOT).with_suffix("").parts
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 

@@ -99,7 +99,7 @@ def test_a_rerun_removes_the_stale_files_of_an_earlier_run(tmp_path):
     assert (out / "trajectory.csv").read_text().startswith("t,g_x")
 
 
-def test_result_save_from_python_owns_its_directory(tmp_path):
+def test_save_result_from_python_owns_its_directory(tmp_path):
     """``tfservo.save_result`` called by a user (not inside run_scenario): the directory is locked meanwhile (another
     holder makes it an OutputError, nothing written), a stale figure.png of an earlier run is removed when this
     save writes none, files it does not write (a recording, the user's own) are left, and the lock is released."""

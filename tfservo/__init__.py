@@ -20,9 +20,9 @@ from .apps.analyze import analyze
 from .apps.api import load_scenario, run_scenario
 from .apps.observers import ProgressBar, RerunRecorder, TrajectoryWriter
 from .apps.rundir import RunWriter, save_result
-from .core.version import __version__ as __version__
 from .core.interfaces import Camera, Controller, Estimator, Motion, OracleEstimator, PanControl, World
 from .core.types import CommandLimits, ControlOutput, Intrinsics, Measurement, Segment, Step
+from .core.version import __version__ as __version__
 from .laws.sensor import Geometry
 from .laws.transverse import TransverseFunction
 from .parts.calibration import Calibration, EstimationError, calibrate
