@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS, run
 
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2, sensor
 from tfservo.parts import calibration
 from tfservo.parts.camera import ProjectionCamera
@@ -13,7 +14,7 @@ from tfservo.parts.worlds.kinematic import KinematicWorld
 from tfservo.runner import scenario
 
 GEOM = sensor.Geometry()
-INTR = sensor.Intrinsics(640, 480, 90.0)
+INTR = Intrinsics(640, 480, 90.0)
 J_PX = -INTR.fx * sensor.jacobians(np.zeros(3), 0.0, GEOM)[0]  # u = c_x - f_x s
 
 

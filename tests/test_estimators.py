@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2, sensor
 from tfservo.parts import calibration, estimators
 from tfservo.parts.camera import ProjectionCamera
@@ -11,7 +12,7 @@ from tfservo.parts.motion import STILL
 from tfservo.parts.worlds.kinematic import KinematicWorld
 
 GEOM = sensor.Geometry()
-INTR = sensor.Intrinsics(640, 480, 90.0)
+INTR = Intrinsics(640, 480, 90.0)
 
 
 @pytest.mark.parametrize("units", ["metric", "pixels"])

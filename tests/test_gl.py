@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
+from tfservo.core.types import Intrinsics
 from tfservo.laws import sensor
 from tfservo.parts.worlds import gl
 
@@ -29,11 +30,12 @@ POSES = [(0, 0, 0, 0), (-1.0, 0.6, 0.3, 0.0), (-0.5, -0.4, -0.2, 0.15), (0.8, 0.
 RENDER = """
 import json, os, sys
 import numpy as np
+from tfservo.core.types import Intrinsics
 from tfservo.laws import sensor
 from tfservo.parts.motion import SegmentsMotion
 from tfservo.parts.vision import detect_markers
 from tfservo.parts.worlds.mujoco_world import MujocoWorld
-geom, intr = sensor.Geometry(), sensor.Intrinsics(640, 480, 90.0)
+geom, intr = sensor.Geometry(), Intrinsics(640, 480, 90.0)
 w = MujocoWorld(geom, intr, SegmentsMotion(()), {"settle_s": 0.1})
 frames = []
 for gx, gy, th, xi in json.loads(sys.argv[1]):
@@ -89,7 +91,7 @@ def test_egl_and_osmesa_detect_the_same_markers():
     _require("osmesa")
     egl, osm = _render("egl"), _render("osmesa")
     assert (egl["backend"], osm["backend"]) == ("egl", "osmesa")
-    geom, intr = sensor.Geometry(), sensor.Intrinsics(640, 480, 90.0)
+    geom, intr = sensor.Geometry(), Intrinsics(640, 480, 90.0)
     r_min = math.inf
     for g in POSES:
         cam = geom.g_ts(np.array(g[:3], dtype=float), g[3])[:2]

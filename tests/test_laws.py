@@ -15,7 +15,7 @@ import pytest
 from conftest import assert_close
 from scipy.linalg import expm, logm
 
-from tfservo.core.types import CommandLimits
+from tfservo.core.types import CommandLimits, Intrinsics
 from tfservo.laws import kernels, se2, sensor
 from tfservo.laws.transverse import TransverseFunction
 from tfservo.parts import control, estimators
@@ -345,10 +345,10 @@ def test_jacobians_against_central_differences_of_the_oracle():
 
 
 def test_intrinsics_closed_form():
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     assert_close(intr.fx, 320.0, 1e-12)  # tan(45 deg) = 1
     assert_close([intr.cx, intr.cy], [320.0, 240.0], 0.0)
-    intr60 = sensor.Intrinsics(320, 240, 60.0)
+    intr60 = Intrinsics(320, 240, 60.0)
     assert_close(intr60.fx, 160.0 / math.tan(math.radians(30.0)), 1e-12)
     assert_close(intr60.half_fov_tan, math.tan(math.radians(30.0)), 1e-15)
     assert_close(intr60.to_pixels([0.1, -0.2]), [160.0 - intr60.fx * 0.1, 160.0 + intr60.fx * 0.2], 1e-12)
@@ -377,7 +377,7 @@ def test_model_free_eq15_with_xi_away_from_xi_star():
 @pytest.mark.parametrize("units", ["metric", "pixels"])
 def test_model_based_eq14_inverts_the_oracle(units):
     """eq. (14): the estimate is the g whose signal (by the matrix oracle) is the measured one."""
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     g_true, xi = np.array([0.3, -0.25, 0.2]), 0.15
     s, _ = phi_s_oracle(g_true, xi)
     meas = intr.cx - intr.fx * s if units == "pixels" else s
@@ -487,7 +487,7 @@ def test_model_free_jacobian_scale_multiplies_the_calibrated_jacobian():
     one, two = _built(), _built("estimator.jacobian_scale=2.0")
     J1, J2 = one.estimator.calibration.J_s_g, two.estimator.calibration.J_s_g
     assert_close(J2, 2.0 * J1, 1e-12)
-    J_model = model_jacobian(sensor.Geometry(), sensor.Intrinsics(640, 480, 90.0), "metric", 0.0)
+    J_model = model_jacobian(sensor.Geometry(), Intrinsics(640, 480, 90.0), "metric", 0.0)
     assert_close(two.estimator.calibration.eq18, np.linalg.norm(np.eye(3) - np.linalg.solve(J2, J_model), 2), 1e-12)
     assert abs(two.estimator.calibration.eq18 - 0.5) < 0.05  # J1 ~ J_model, so I - J_model / 2 J1 ~ I / 2
 
@@ -525,7 +525,7 @@ def test_model_free_needs_the_world_and_camera():
 def test_model_based_convergence_is_judged_by_the_residual():
     """After max_iter steps without a step below tol, the estimate is accepted iff |phi_s(g) - s| < 1e-9: two Newton
     steps from 1e-3 away reach ~1e-12 (accepted); one step does not (EstimationError)."""
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     g_true, xi = np.array([0.3, -0.25, 0.2]), 0.15
     s, _ = phi_s_oracle(g_true, xi)
     est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=2, g_prev=g_true + 1e-3)
@@ -550,7 +550,7 @@ def test_model_free_refuses_a_jacobian_beyond_cond_1e12():
 def test_model_based_documented_defaults():
     """At most 30 Gauss-Newton iterations, converged when a step is shorter than 1e-10 (m and rad), starting at
     g = 0 (the scenario's estimator section passes its own; these are the API's)."""
-    est = estimators.ModelBasedEstimator(GEOM, sensor.Intrinsics(640, 480, 90.0), "metric")
+    est = estimators.ModelBasedEstimator(GEOM, Intrinsics(640, 480, 90.0), "metric")
     assert (est.max_iter, est.tol) == (30, 1e-10)
     assert_close(est.g_prev, np.zeros(3), 0.0)
 
@@ -558,7 +558,7 @@ def test_model_based_documented_defaults():
 def test_model_based_step_is_damped_to_half_a_unit():
     """A Gauss-Newton step longer than 0.5 (m, rad) is shortened to 0.5 in the same direction (a far start cannot
     jump past the camera)."""
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     g_true, xi = np.array([0.3, -0.25, 0.2]), 0.15
     s, _ = phi_s_oracle(g_true, xi)
     est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=1)
@@ -576,7 +576,7 @@ def test_model_based_step_is_damped_to_half_a_unit():
 
 def test_model_based_acceptance_needs_every_residual_below_1e9():
     """Without iterations left, a pose is accepted iff max_i |phi_s,i(g) - s_i| < 1e-9."""
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     g, xi = np.array([0.3, -0.25, 0.2]), 0.15
     s, _ = phi_s_oracle(g, xi)
     est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=0)

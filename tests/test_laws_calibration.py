@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, assert_close
 
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2, sensor
 from tfservo.parts import calibration
 from tfservo.parts.calibration import POS_TOL, RATE_DRIVE, RATE_TURN, SETTLE_S, T_MIN
@@ -21,7 +22,7 @@ from tfservo.parts.motion import STILL
 from tfservo.parts.worlds.kinematic import KinematicWorld
 
 GEOM = sensor.Geometry()
-INTR = sensor.Intrinsics(640, 480, 90.0)
+INTR = Intrinsics(640, 480, 90.0)
 DT = 0.01  # _go_to's control step [s]
 
 

@@ -17,6 +17,7 @@ import pytest
 import scipy.linalg
 from conftest import assert_close
 
+from tfservo.core.types import Segment
 from tfservo.parts import motion
 from tfservo.runner import adapters, scenario
 from tfservo.runner.build import BuildContext, geometry, intrinsics
@@ -62,7 +63,7 @@ def _write(path: Path, rows: list[tuple[float | str, ...]]) -> Path:
     return path
 
 
-def _spans(segs: Sequence[motion.Segment]) -> list[tuple[float, float, tuple[float, float, float] | None]]:
+def _spans(segs: Sequence[Segment]) -> list[tuple[float, float, tuple[float, float, float] | None]]:
     return [(s.t0, s.t1, s.c_r) for s in segs]
 
 
@@ -76,9 +77,9 @@ def test_the_arc_oracle_is_the_matrix_exponential():
 def test_labels_are_the_documented_strings():
     """Segment.describe(): 'c_r = (vx, vy, omega)' with each component formatted '{:g}', or a varying segment's
     label; expression_motion's label is 'c_r = (<the three texts>)' (figures and recordings show them)."""
-    assert motion.Segment(0.0, 1.0, (0.2, 0.0, 0.1)).describe() == "c_r = (0.2, 0, 0.1)"
-    assert motion.Segment(0.0, 1.0, (-0.05, 0.001, 2.5)).describe() == "c_r = (-0.05, 0.001, 2.5)"
-    assert motion.Segment(0.0, 1.0, None, "c_r from x.csv").describe() == "c_r from x.csv"
+    assert Segment(0.0, 1.0, (0.2, 0.0, 0.1)).describe() == "c_r = (0.2, 0, 0.1)"
+    assert Segment(0.0, 1.0, (-0.05, 0.001, 2.5)).describe() == "c_r = (-0.05, 0.001, 2.5)"
+    assert Segment(0.0, 1.0, None, "c_r from x.csv").describe() == "c_r from x.csv"
     m = motion.expression_motion(["0.2", 0, "0.1 * sin(0.5 * t)"])
     assert m.label == "c_r = (0.2, 0, 0.1 * sin(0.5 * t))"
     assert m.segments(10.0)[0].describe() == "c_r = (0.2, 0, 0.1 * sin(0.5 * t))"

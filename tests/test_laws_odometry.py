@@ -10,7 +10,8 @@ import numpy as np
 from conftest import assert_close
 from scipy.linalg import expm
 
-from tfservo.laws.sensor import Geometry, Intrinsics
+from tfservo.core.types import Intrinsics
+from tfservo.laws.sensor import Geometry
 from tfservo.parts.motion import STILL
 from tfservo.parts.worlds.mujoco_world import MujocoWorld
 

@@ -14,6 +14,7 @@ import pytest
 from conftest import SCENARIOS
 
 import tfservo
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2, sensor
 from tfservo.parts.motion import STILL, FunctionMotion, SegmentsMotion
 from tfservo.parts.vision import DetectorParams, MarkerTracker, detect_markers
@@ -31,7 +32,7 @@ from tfservo.runner import scenario
 from tfservo.runner.build import BuildError
 
 GEOM = sensor.Geometry()
-INTR = sensor.Intrinsics(640, 480, 90.0)
+INTR = Intrinsics(640, 480, 90.0)
 DT = 1.0 / 30.0
 # Fig. 5's script in short: still, each kind of motion, a breakpoint inside a physics step (0.4101 s), then still.
 SCRIPT = [(0.3, (0, 0, 0)), (0.4101, (0.2, 0, 0)), (0.8, (0, 0.2, 0.3)), (1.1, (-0.2, 0, 0)), (1.4, (0, 0, 0.2))]
@@ -284,7 +285,7 @@ def test_fig4_ci_at_320x240_runs_and_passes():
 
 def test_the_default_markers_are_seen_at_320x240_and_4m(rendering):
     """The model's markers (0.03 m, 1.2 px in radius at 4 m in a 320x240 image) are found from 2.5 to 4 m."""
-    intr = sensor.Intrinsics(320, 240, 90.0)
+    intr = Intrinsics(320, 240, 90.0)
     w = MujocoWorld(GEOM, intr, STILL, {"settle_s": 0.1})
     assert marker_pixel_radius(intr, w.params.marker_radius, 4.0) == pytest.approx(1.2, abs=0.01)
     rng = np.random.default_rng(2)

@@ -16,9 +16,9 @@ import pytest
 import yaml
 from conftest import ROOT, assert_close
 
-from tfservo.core.types import CommandLimits
+from tfservo.core.types import CommandLimits, Intrinsics
 from tfservo.laws import se2
-from tfservo.laws.sensor import Geometry, Intrinsics
+from tfservo.laws.sensor import Geometry
 from tfservo.parts.motion import STILL, SegmentsMotion
 from tfservo.parts.worlds import gl
 from tfservo.parts.worlds.kinematic import KinematicWorld

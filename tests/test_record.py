@@ -12,8 +12,9 @@ from rerun.chunk import RrdReader
 from tfservo.apps import style
 from tfservo.apps.record import ROW_KEYS, Recorder
 from tfservo.apps.record.documents import metrics_markdown
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2
-from tfservo.laws.sensor import Geometry, Intrinsics, phi_s
+from tfservo.laws.sensor import Geometry, phi_s
 
 ATOL = 1e-5  # transforms and positions are stored as float32
 TIME_ATOL = 2e-9  # sim_time is stored in integer nanoseconds

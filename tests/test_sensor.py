@@ -7,10 +7,11 @@ from conftest import assert_close
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from tfservo.core.types import Intrinsics
 from tfservo.laws import sensor
 
 GEOM = sensor.Geometry()
-INTR = sensor.Intrinsics(640, 480, 90.0)
+INTR = Intrinsics(640, 480, 90.0)
 pose = st.tuples(st.floats(-0.8, 0.8), st.floats(-0.8, 0.8), st.floats(-0.5, 0.5))
 
 
@@ -98,7 +99,7 @@ def test_visibility_is_the_bearing_within_the_half_fov():
     assert sensor.visible(g_ts, near_far, INTR).tolist() == [False, True, True]
     sides = np.array([[3.0, -3.3], [0.2, 0.19], [-1.0, 0.0]])  # 1.1 (out), 0.95 (in, 0.2 m away), behind
     assert sensor.visible(g_ts, sides, INTR).tolist() == [False, True, False]
-    narrow = sensor.Intrinsics(640, 480, 60.0)  # tan(30 deg) = 0.577
+    narrow = Intrinsics(640, 480, 60.0)  # tan(30 deg) = 0.577
     assert sensor.visible(g_ts, np.array([[2.0, 1.1], [2.0, 1.2], [2.0, -1.1]]), narrow).tolist() == [
         True, False, True,
     ]  # fmt: skip

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
+from tfservo.core.types import Intrinsics
 from tfservo.laws import se2, sensor
 from tfservo.parts.motion import STILL
 from tfservo.parts.vision import DetectorParams, detect_markers
@@ -14,7 +15,7 @@ from tfservo.parts.worlds import gl
 from tfservo.parts.worlds.mujoco_world import MujocoWorld
 
 GEOM = sensor.Geometry()
-INTR = sensor.Intrinsics(640, 480, 90.0)
+INTR = Intrinsics(640, 480, 90.0)
 # Tolerances, defined once (issue: median < 0.3 px, max < 1 px over the standard poses).
 RENDER_MEDIAN_PX, RENDER_MAX_PX = 0.3, 1.0
 SYNTH_MAX_PX = 0.05  # exact-coverage synthetic disks
