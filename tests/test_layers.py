@@ -144,6 +144,19 @@ def test_no_import_cycle() -> None:
     assert not found, f"{len(found)} import cycle(s):\n" + "\n".join(" <-> ".join(c) for c in found)
 
 
+def test_imports_are_absolute() -> None:
+    """``from tfservo.laws import kernels``, never ``from ..laws import kernels``: a line names its module's room
+    (the public API, ``tfservo/__init__.py``, is the one exception)."""
+    relative = []
+    for name, path in modules().items():
+        if name == "tfservo":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                relative.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not relative, "relative imports: " + ", ".join(relative)
+
+
 def test_the_checker_sees_hidden_imports(tmp_path: Path) -> None:
     """A TYPE_CHECKING import and an in-function import are both edges (the checker is not blind to them)."""
     src = (
