@@ -1,8 +1,8 @@
 """The transverse-function feedback (eqs. 12, 13, 16) and the pan-camera control (eq. 23).
 
 Both are plain objects implementing :class:`tfservo.core.interfaces.Controller` and
-:class:`tfservo.core.interfaces.PanControl`;
-``make_tf`` is the registry's ``controller.kind: tf``.
+:class:`tfservo.core.interfaces.PanControl`; :func:`tfservo.runner.adapters.make_tf` makes the registry's
+``controller.kind: tf`` from a scenario.
 """
 
 from __future__ import annotations
