@@ -28,9 +28,8 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from tfservo import yamlio  # noqa: E402
 from tfservo.apps import cli  # noqa: E402
-from tfservo.runner import scenario  # noqa: E402
+from tfservo.runner import scenario, yamlio  # noqa: E402
 
 EXAMPLES = int(os.environ.get("TFSERVO_FUZZ_EXAMPLES", "700"))
 RUNS = int(os.environ.get("TFSERVO_FUZZ_RUNS", "12"))
