@@ -7,7 +7,8 @@ nothing is imported to check it. The registry's ``"module:attribute"`` strings (
 :mod:`tfservo.runner.adapters`) are looked up on use, not imported by a statement, and are not edges.
 
 Counted this way, before issue 16's restructuring 20 modules formed one cycle (parts <-> builder <-> schema <->
-simulation <-> apps), 3 another (the public API, the API, run.json's version), and 19 imports pointed up.
+simulation <-> apps), 3 another (the public API, the API, run.json's version), 2 a third (the sweep and its
+report), and 19 imports pointed up.
 """
 
 from __future__ import annotations
@@ -21,10 +22,6 @@ PACKAGE = ROOT / "tfservo"
 LAYERS = ("core", "laws", "parts", "runner", "apps")
 #: Above every layer: the public API and ``python -m tfservo``.
 TOP = ("tfservo", "tfservo.__main__")
-#: Cycles known and being removed elsewhere, each named with why (the test fails on any other, and on these once
-#: their modules are gone the entry is dead: remove it). The sweep's two modules import each other until they
-#: become the package ``tfservo.apps.sweep`` (issue 16, the sweep package).
-ALLOWED_CYCLES: tuple[frozenset[str], ...] = (frozenset({"tfservo.apps.sweep", "tfservo.apps.sweep_report"}),)
 
 
 def module_name(path: Path) -> str:
@@ -140,7 +137,7 @@ def test_no_upward_import() -> None:
 
 
 def test_no_import_cycle() -> None:
-    found = [c for c in cycles(graph()) if frozenset(c) not in ALLOWED_CYCLES]
+    found = cycles(graph())
     assert not found, f"{len(found)} import cycle(s):\n" + "\n".join(" <-> ".join(c) for c in found)
 
 
