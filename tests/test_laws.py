@@ -654,3 +654,25 @@ def test_transversality_limits():
     assert 1.2e-6 < dense < 1.8e-6
     with pytest.raises(NotTransverseError, match="singular"):
         TransverseFunction(1e-3, 1.6)
+
+
+def test_marker_image_area_is_the_ellipse_of_the_sphere():
+    """kernels.marker_detected's area test: a sphere of radius R at (X, 0) images to a disc of semi-axis
+    b = f_x R / sqrt(X^2 - R^2) [px]; it is detected exactly when pi b^2 reaches the detector's smallest area."""
+    fx, R, X = 320.0, 0.03, 2.0
+    area = math.pi * (fx * R) ** 2 / (X * X - R * R)  # 72.4 px^2, far inside the 640 x 480 image
+    for min_area, seen in ((area * (1 - 1e-9), True), (area * (1 + 1e-9), False)):
+        assert bool(kernels.marker_detected(S, X, 0.0, fx, 640.0, 480.0, R, min_area, 1.0)) is seen
+
+
+@pytest.mark.parametrize("bad", [0, 1, 2])
+def test_model_based_stops_on_a_non_finite_signal_component(bad):
+    """kernels.model_based (floats): a NaN in any component of s makes that residual non-finite; the solve does
+    not move, is not converged and returns its warm start."""
+    geom = sensor.Geometry()
+    g_true = np.array([-0.4, 0.2, 0.1])
+    s = list(sensor.phi_s(g_true, 0.05, geom))
+    s[bad] = math.nan
+    g0 = (-0.39, 0.21, 0.09)
+    g, ok = kernels.model_based(S, kernels.SensorModel.of(geom), tuple(s), 0.05, g0, 20, 1e-10)
+    assert not ok and tuple(g) == g0
