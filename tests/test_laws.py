@@ -15,13 +15,14 @@ import pytest
 from conftest import assert_close
 from scipy.linalg import expm, logm
 
+from tfservo.core.types import CommandLimits, Intrinsics
 from tfservo.laws import kernels, se2, sensor
 from tfservo.laws.transverse import TransverseFunction
 from tfservo.parts import control, estimators
 from tfservo.parts.calibration import Calibration
 from tfservo.parts.camera import LowPass
-from tfservo.parts.worlds.base import CommandLimits
 from tfservo.parts.worlds.kinematic import KinematicWorld
+from tfservo.runner import adapters
 
 S, V = kernels.SCALAR, kernels.VECTOR
 RNG = np.random.default_rng(20261214)
@@ -344,10 +345,10 @@ def test_jacobians_against_central_differences_of_the_oracle():
 
 
 def test_intrinsics_closed_form():
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     assert_close(intr.fx, 320.0, 1e-12)  # tan(45 deg) = 1
     assert_close([intr.cx, intr.cy], [320.0, 240.0], 0.0)
-    intr60 = sensor.Intrinsics(320, 240, 60.0)
+    intr60 = Intrinsics(320, 240, 60.0)
     assert_close(intr60.fx, 160.0 / math.tan(math.radians(30.0)), 1e-12)
     assert_close(intr60.half_fov_tan, math.tan(math.radians(30.0)), 1e-15)
     assert_close(intr60.to_pixels([0.1, -0.2]), [160.0 - intr60.fx * 0.1, 160.0 + intr60.fx * 0.2], 1e-12)
@@ -376,7 +377,7 @@ def test_model_free_eq15_with_xi_away_from_xi_star():
 @pytest.mark.parametrize("units", ["metric", "pixels"])
 def test_model_based_eq14_inverts_the_oracle(units):
     """eq. (14): the estimate is the g whose signal (by the matrix oracle) is the measured one."""
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     g_true, xi = np.array([0.3, -0.25, 0.2]), 0.15
     s, _ = phi_s_oracle(g_true, xi)
     meas = intr.cx - intr.fx * s if units == "pixels" else s
@@ -452,13 +453,13 @@ def test_make_tf_takes_the_worlds_actuator_limits():
     scn = scenario_with(controller={"epsilon": 0.2, "eta": 1.5, "K": [-1.0, -0.7, -0.4], "v1_max": 0.8})
     lim = CommandLimits(wheel_radius=0.05, track_width=0.4, wheel_max_speed=12.0, pan_max_speed=3.0)
     world = SimpleNamespace(command_limits=lambda: lim)
-    c = control.make_tf(SimpleNamespace(scenario=scn, world=world))  # type: ignore[arg-type]
+    c = adapters.make_tf(SimpleNamespace(scenario=scn, world=world))  # type: ignore[arg-type]
     assert (c.tf.epsilon, c.tf.eta, c.alpha) == (0.2, 1.5, 0.0)
     assert_close(c.K, np.diag([-1.0, -0.7, -0.4]), 0.0)
     sat = c.saturation
     assert (sat.v1_max, sat.v2_max) == (0.8, None)
     assert_close([sat.wheel_speed_max, sat.half_track], [0.05 * 12.0, 0.4 / 2], 1e-15)
-    assert control.make_tf(SimpleNamespace(scenario=scn, world=None)).saturation == control.Saturation(0.8, None)  # type: ignore[arg-type]
+    assert adapters.make_tf(SimpleNamespace(scenario=scn, world=None)).saturation == control.Saturation(0.8, None)  # type: ignore[arg-type]
 
 
 def scenario_with(**sections):
@@ -486,7 +487,7 @@ def test_model_free_jacobian_scale_multiplies_the_calibrated_jacobian():
     one, two = _built(), _built("estimator.jacobian_scale=2.0")
     J1, J2 = one.estimator.calibration.J_s_g, two.estimator.calibration.J_s_g
     assert_close(J2, 2.0 * J1, 1e-12)
-    J_model = model_jacobian(sensor.Geometry(), sensor.Intrinsics(640, 480, 90.0), "metric", 0.0)
+    J_model = model_jacobian(sensor.Geometry(), Intrinsics(640, 480, 90.0), "metric", 0.0)
     assert_close(two.estimator.calibration.eq18, np.linalg.norm(np.eye(3) - np.linalg.solve(J2, J_model), 2), 1e-12)
     assert abs(two.estimator.calibration.eq18 - 0.5) < 0.05  # J1 ~ J_model, so I - J_model / 2 J1 ~ I / 2
 
@@ -518,13 +519,13 @@ def test_model_free_needs_the_world_and_camera():
 
     for world, camera in ((None, object()), (object(), None)):
         with pytest.raises(ValueError, match="world and camera"):
-            estimators.make_model_free(SimpleNamespace(world=world, camera=camera))  # type: ignore[arg-type]
+            adapters.make_model_free(SimpleNamespace(world=world, camera=camera))  # type: ignore[arg-type]
 
 
 def test_model_based_convergence_is_judged_by_the_residual():
     """After max_iter steps without a step below tol, the estimate is accepted iff |phi_s(g) - s| < 1e-9: two Newton
     steps from 1e-3 away reach ~1e-12 (accepted); one step does not (EstimationError)."""
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     g_true, xi = np.array([0.3, -0.25, 0.2]), 0.15
     s, _ = phi_s_oracle(g_true, xi)
     est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=2, g_prev=g_true + 1e-3)
@@ -549,7 +550,7 @@ def test_model_free_refuses_a_jacobian_beyond_cond_1e12():
 def test_model_based_documented_defaults():
     """At most 30 Gauss-Newton iterations, converged when a step is shorter than 1e-10 (m and rad), starting at
     g = 0 (the scenario's estimator section passes its own; these are the API's)."""
-    est = estimators.ModelBasedEstimator(GEOM, sensor.Intrinsics(640, 480, 90.0), "metric")
+    est = estimators.ModelBasedEstimator(GEOM, Intrinsics(640, 480, 90.0), "metric")
     assert (est.max_iter, est.tol) == (30, 1e-10)
     assert_close(est.g_prev, np.zeros(3), 0.0)
 
@@ -557,7 +558,7 @@ def test_model_based_documented_defaults():
 def test_model_based_step_is_damped_to_half_a_unit():
     """A Gauss-Newton step longer than 0.5 (m, rad) is shortened to 0.5 in the same direction (a far start cannot
     jump past the camera)."""
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     g_true, xi = np.array([0.3, -0.25, 0.2]), 0.15
     s, _ = phi_s_oracle(g_true, xi)
     est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=1)
@@ -575,7 +576,7 @@ def test_model_based_step_is_damped_to_half_a_unit():
 
 def test_model_based_acceptance_needs_every_residual_below_1e9():
     """Without iterations left, a pose is accepted iff max_i |phi_s,i(g) - s_i| < 1e-9."""
-    intr = sensor.Intrinsics(640, 480, 90.0)
+    intr = Intrinsics(640, 480, 90.0)
     g, xi = np.array([0.3, -0.25, 0.2]), 0.15
     s, _ = phi_s_oracle(g, xi)
     est = estimators.ModelBasedEstimator(GEOM, intr, "metric", max_iter=0)
@@ -632,7 +633,7 @@ def test_model_free_design_for_a_rendered_camera(backend_file, sets, detection):
         calibration=None,
     )
     kin.world.reset(np.zeros(3), np.zeros(3), 0.0)
-    estimators.make_model_free(ctx)  # type: ignore[arg-type]
+    adapters.make_model_free(ctx)  # type: ignore[arg-type]
     c = scn.estimator.calibration
     d = design(scn.camera.noise_px, DETECTION_PX if detection else 0.0, samples=c.samples, dg=c.dg, dxi=c.dxi)
     assert (ctx.calibration.samples, ctx.calibration.frames) == (d.samples, d.frames)
@@ -653,3 +654,25 @@ def test_transversality_limits():
     assert 1.2e-6 < dense < 1.8e-6
     with pytest.raises(NotTransverseError, match="singular"):
         TransverseFunction(1e-3, 1.6)
+
+
+def test_marker_image_area_is_the_ellipse_of_the_sphere():
+    """kernels.marker_detected's area test: a sphere of radius R at (X, 0) images to a disc of semi-axis
+    b = f_x R / sqrt(X^2 - R^2) [px]; it is detected exactly when pi b^2 reaches the detector's smallest area."""
+    fx, R, X = 320.0, 0.03, 2.0
+    area = math.pi * (fx * R) ** 2 / (X * X - R * R)  # 72.4 px^2, far inside the 640 x 480 image
+    for min_area, seen in ((area * (1 - 1e-9), True), (area * (1 + 1e-9), False)):
+        assert bool(kernels.marker_detected(S, X, 0.0, fx, 640.0, 480.0, R, min_area, 1.0)) is seen
+
+
+@pytest.mark.parametrize("bad", [0, 1, 2])
+def test_model_based_stops_on_a_non_finite_signal_component(bad):
+    """kernels.model_based (floats): a NaN in any component of s makes that residual non-finite; the solve does
+    not move, is not converged and returns its warm start."""
+    geom = sensor.Geometry()
+    g_true = np.array([-0.4, 0.2, 0.1])
+    s = list(sensor.phi_s(g_true, 0.05, geom))
+    s[bad] = math.nan
+    g0 = (-0.39, 0.21, 0.09)
+    g, ok = kernels.model_based(S, kernels.SensorModel.of(geom), tuple(s), 0.05, g0, 20, 1e-10)
+    assert not ok and tuple(g) == g0

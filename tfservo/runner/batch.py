@@ -34,6 +34,7 @@ from tfservo.parts import lanes
 from tfservo.runner import metrics, theory
 from tfservo.runner.build import build
 from tfservo.runner.loop import Loop
+from tfservo.runner.observers import MetricsObserver
 from tfservo.runner.registry import REGISTRY, UnknownKind
 from tfservo.runner.scenario import Scenario
 from tfservo.runner.simulation import Simulation
@@ -163,11 +164,12 @@ def run_batch(
 
     # What a single run builds before its loop, once per distinct seed (calibration draws from the seed's RNG).
     distinct = np.unique(seeds_a)
-    sims = [build(scn.model_copy(update={"seed": int(seed)}), log=log) for seed in distinct.tolist()]
+    scns = [scn.model_copy(update={"seed": int(seed)}) for seed in distinct.tolist()]
+    sims = [build(s, log=log) for s in scns]
     index = np.searchsorted(distinct, seeds_a)
-    loop = _batched_loop(sims, index, g0)
+    loop = _batched_loop(scn, sims, index, g0)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # failed members may go non-finite
-        store = _Rows(sims[0], n, max_rows, with_metrics)
+        store = _Rows(scn, sims[0], n, max_rows, with_metrics)
         for i in range(sims[0].n_steps + 1):
             row, _, _ = loop.compute(i)
             store.add(i, row, loop.alive)
@@ -178,17 +180,19 @@ def run_batch(
     wall = time.perf_counter() - t0
     res = BatchResult(scn, g0, seeds_a, store.kept(), store.n_rows, loop.errors, wall_s=wall, row_steps=store.steps())
     if with_metrics:
+        # as a single run's: the estimator's own Jacobian, the signal error in its units (no detection here)
+        noise = [MetricsObserver(s).est_noise(sim) for s, sim in zip(scns, sims, strict=True)]
         for k in range(n):
             sim = sims[int(index[k])]
             # the a-priori parts that depend on g(0) (condition (19), the transient) are the member's own
             member = theory.with_initial_error(sim.prior, g0[k])
             res.metrics.append(
                 metrics.run_metrics(
-                    sim.scenario,
+                    scns[int(index[k])],
                     store.running[k],
                     sim.theory | theory.theory_numbers(member),
                     sim.motion,
-                    est_noise=sim.metrics_observer.est_noise(sim),
+                    est_noise=noise[int(index[k])],
                     wall_s=wall / n,
                     error=loop.errors[k],
                     interrupted=False,
@@ -216,10 +220,9 @@ def _batched(role: str, parts: Sequence[Any], index: np.ndarray) -> Any:
         raise BatchUnsupported(f"{role}: {e}") from None
 
 
-def _batched_loop(sims: Sequence[Simulation], index: np.ndarray, g0: np.ndarray) -> Loop:
+def _batched_loop(scn: Scenario, sims: Sequence[Simulation], index: np.ndarray, g0: np.ndarray) -> Loop:
     """The single runs' loop on N lanes: each member's parts, its initial pose g_om(0) = g(0) (g_or(0) = 0)."""
-    s0 = sims[0]
-    scn, n = s0.scenario, len(index)
+    s0, n = sims[0], len(index)
     world = _batched("world", [s.world for s in sims], index)
     g_om0 = np.array([se2.compose(np.zeros(3), g) for g in g0])
     world.reset_lanes(tuple(g_om0[:, j].copy() for j in range(3)), np.full(n, float(scn.robot.initial_xi)))
@@ -234,9 +237,9 @@ def _batched_loop(sims: Sequence[Simulation], index: np.ndarray, g0: np.ndarray)
         motion=s0.motion,
         dt=s0.dt,
         n_steps=s0.n_steps,
-        camera_rate_hz=scn.camera.rate_hz,
-        max_lost_s=scn.camera.max_lost_s,
-        feedforward=scn.controller.feedforward,
+        camera_period_s=s0.camera_period_s,
+        max_lost_s=s0.max_lost_s,
+        feedforward=s0.feedforward,
         oracle=oracle,
         lowpass=s0.lowpass,
         on_lost=lost.policy if lost is not None else "fail",
@@ -251,8 +254,8 @@ class _Rows:
     :data:`METRICS_BYTES`, to each member's running metrics; and the kept rows (every ``stride``-th step, the stride
     doubling whenever ``max_rows`` are held; every step when None)."""
 
-    def __init__(self, sim: Simulation, n: int, max_rows: int | None, with_metrics: bool) -> None:
-        scn, steps = sim.scenario, sim.n_steps + 1
+    def __init__(self, scn: Scenario, sim: Simulation, n: int, max_rows: int | None, with_metrics: bool) -> None:
+        steps = sim.n_steps + 1
         self.n_rows = np.zeros(n, dtype=np.int64)
         cap = steps if max_rows is None else min(max_rows, steps)
         self._kept = np.full((cap, len(COLUMNS), n), np.nan)

@@ -5,7 +5,7 @@ A lane is one run; the loop's state is Python floats (:data:`tfservo.laws.kernel
 (:data:`tfservo.laws.kernels.VECTOR`, a batch), and the parts are called through their lane methods
 (:mod:`tfservo.parts.lanes`). At the control rate, at t = i dt:
 
-1. a camera frame when one is due (every 1 / camera.rate_hz s): the camera's signal, through the faults it
+1. a camera frame when one is due (every ``camera_period_s``): the camera's signal, through the faults it
    carries; a frame with three valid points is taken (low-passed, section VI) and held, else the last valid
    signal is held and the target is *lost* (a run without a first whole frame, or lost longer than
    ``camera.max_lost_s``, fails);
@@ -70,7 +70,7 @@ class Loop:
         motion: Any,
         dt: float,
         n_steps: int,
-        camera_rate_hz: float,
+        camera_period_s: float,
         max_lost_s: float,
         feedforward: bool,
         oracle: bool = False,
@@ -87,7 +87,7 @@ class Loop:
         self.world, self.camera, self.estimator = world, camera, estimator
         self.wl = world_lanes if world_lanes is not None else lanes.world_lanes(world)
         self.controller, self.pan, self.motion = controller, pan, motion
-        self.dt, self.n_steps, self.cam_period = dt, n_steps, 1.0 / camera_rate_hz
+        self.dt, self.n_steps, self.cam_period = dt, n_steps, camera_period_s
         self.max_lost_s, self.feedforward, self.oracle, self.lowpass = max_lost_s, feedforward, oracle, lowpass
         self.holds, self.stops = on_lost in ("hold", "stop"), on_lost == "stop"
         self.search_rate, self.cx = search_rate, cx

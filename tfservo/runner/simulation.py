@@ -2,7 +2,7 @@
 
 At the control rate (docs/design.rst, "One run"): a camera frame when one is due (camera rate) -> estimate
 (eq. 14/15) -> control (eqs. 12, 13, 16) -> pan (eq. 23) -> apply, advance. Metrics, progress, files and
-recordings are :class:`tfservo.core.interfaces.Observer` objects that watch it; the run's :class:`Result` carries the
+recordings are :class:`Observer` objects that watch it; the run's :class:`Result` carries the
 trajectory, the metrics and the ``expect:`` checks. Build one with :func:`tfservo.build`::
 
     sim = tfservo.build(tfservo.load_scenario("scenarios/fig4_pan_fixed_target.yaml"))
@@ -15,26 +15,28 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from tfservo.core.interfaces import Camera, Controller, Estimator, Motion, Observer, OracleEstimator, PanControl, World
+from tfservo.core.interfaces import Camera, Controller, Estimator, Motion, OracleEstimator, PanControl, World
+from tfservo.core.types import Measurement, Step
 from tfservo.laws.sensor import Geometry
 from tfservo.parts import lanes
 from tfservo.parts.calibration import Calibration, EstimationError
-from tfservo.parts.camera import LowPass, Measurement
+from tfservo.parts.camera import LowPass
 from tfservo.parts.faults import LostPolicy
 from tfservo.runner.loop import MAX_LOSS_EVENTS, MAX_SATURATION_EVENTS, Loop, RunFailed
+from tfservo.runner.metrics import checks_ok
+from tfservo.runner.trajectory import COLUMNS, Trajectory
 
-__all__ = ["MAX_LOSS_EVENTS", "MAX_SATURATION_EVENTS", "Result", "RunFailed", "Simulation", "StageClock", "Step"]
-from tfservo.runner.outputs import AtomicFile, RunDir, atomic_path, strict_json, write_text_atomic
-from tfservo.runner.scenario import Scenario
-from tfservo.runner.trajectory import COLUMNS, Trajectory, csv_header, format_rows
+if TYPE_CHECKING:
+    from tfservo.runner.scenario import Scenario
 
 #: Rows preallocated for the in-memory trajectory at most (it doubles beyond): a huge duration costs nothing upfront.
 _PREALLOCATE_ROWS = 1 << 16
+
+__all__ = ["MAX_LOSS_EVENTS", "MAX_SATURATION_EVENTS", "Result", "RunFailed", "Simulation", "StageClock"]
 
 #: Rows added to the running metrics at a time (one numpy pass per block): read from the trajectory when it holds
 #: every row, else held as tuples (~1 kB each) meanwhile, fewer then.
@@ -47,65 +49,33 @@ def _scalar_estimator(est: Any) -> lanes.ScalarEstimator:
 
 
 def _overrides(obs: object, hook: str) -> bool:
-    """Whether ``obs`` does something on ``hook`` (its class overrides the no-op of BaseObserver, or it is not one)."""
-    from tfservo.runner.observers import BaseObserver
-
-    return getattr(type(obs), hook, None) is not getattr(BaseObserver, hook)
-
-
-@dataclass(slots=True)
-class Step:
-    """One control step at time ``t`` [s] (a row of the trajectory; frames as in docs/design.rst)."""
-
-    i: int  #: step index, t = i dt
-    t: float  #: time [s]
-    g: np.ndarray  #: true tracking error g = g_rm, the robot F_m in the reference F_r (x [m], y [m], theta [rad])
-    g_hat: np.ndarray  #: the estimator's g_hat, same frames and units
-    z_hat: np.ndarray  #: z_hat = g_hat f(alpha)^-1 (m, m, rad)
-    alpha: float  #: the transverse-function state the command was computed with [rad]
-    xi: float  #: measured pan angle [rad]
-    v1: float  #: forward speed command [m/s]
-    v2: float  #: yaw rate command [rad/s]
-    v_xi: float  #: pan rate command [rad/s]
-    s: np.ndarray  #: signal (l, m, r) held at t, scenario units
-    g_om: np.ndarray  #: true robot pose F_m in the world F_o (m, m, rad)
-    g_or: np.ndarray  #: reference pose F_r in the world F_o (m, m, rad)
-    est_error: float  #: estimation error ||g g_hat^-1|| (SE(2) norm, m and rad)
-    n_valid: int  #: points valid in the latest frame
-    saturated: bool  #: whether the command was scaled down to the limits
-    frame: Measurement | None  #: the camera frame taken at this step, if any
-    values: tuple[float, ...]  #: the trajectory row (COLUMNS order)
-
-    def row(self) -> tuple[float, ...]:
-        """Values in :data:`tfservo.runner.trajectory.COLUMNS` order."""
-        return self.values
-
-
-def json_default(v: Any) -> Any:
-    """``json.dumps(default=...)`` for numpy scalars and arrays (metrics.json, sweep tables)."""
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    return float(v)
+    """Whether ``obs`` does something on ``hook``: the class that defines it is not
+    :class:`tfservo.runner.observers.BaseObserver` (whose hooks do nothing; named, not imported: observers imports
+    this module)."""
+    for k in type(obs).__mro__:
+        if hook in vars(k):
+            return (k.__module__, k.__qualname__) != ("tfservo.runner.observers", "BaseObserver")
+    return True
 
 
 @dataclass
 class Result:
-    """What a run produced: the trajectory, the metrics (metrics.json) and the ``expect:`` checks.
+    """What a run produced, a plain value: the trajectory, the metrics (metrics.json) and the ``expect:`` checks.
 
     ``error`` is the reason a run failed (None when it completed); ``interrupted`` is True after Ctrl-C, SIGTERM
-    or SIGHUP; ``output_errors`` lists the outputs that could not be written after the loop (``"figure.png:
-    OSError: ..."``; the others were written). ``trajectory`` holds every step, or every ``stride``-th of a long
-    run (``Trajectory.max_rows``).
+    or SIGHUP; ``output_errors`` lists the outputs that could not be written (``"figure.png: OSError: ..."``; the
+    others were written). ``trajectory`` holds every step, or every ``stride``-th of a long run
+    (``Trajectory.max_rows``). ``scenario`` is the scenario the builder made the run from (None for a simulation
+    assembled by hand); the loop never reads it. Writing a run directory is the application's:
+    :func:`tfservo.save_result` (:class:`tfservo.apps.rundir.RunWriter`).
     """
 
-    scenario: Scenario
     trajectory: Trajectory
     metrics: dict[str, Any]
     error: str | None = None
     interrupted: bool = False
     output_errors: list[str] = field(default_factory=list)
+    scenario: Scenario | None = None
 
     @property
     def checks(self) -> list[dict[str, Any]]:
@@ -118,8 +88,6 @@ class Result:
         """The run completed and no check failed (vacuously true without checks; a check the run could not
         evaluate, status ``not_evaluated``, is not a failure: :func:`tfservo.runner.metrics.checks_ok` with
         ``strict``)."""
-        from tfservo.runner.metrics import checks_ok
-
         return self.error is None and not self.interrupted and checks_ok(self.checks)
 
     def mark_interrupted(self, reason: str, stage: str) -> None:
@@ -130,71 +98,37 @@ class Result:
         self.metrics["error"] = self.error
         self.metrics.setdefault("stopped_in", stage)
 
-    def save(
-        self, out_dir: Path | str, *, trajectory: bool = True, figure: bool | None = None, metrics: bool = True
-    ) -> Path:
-        """Write ``scenario.resolved.yaml``, ``trajectory.csv``, ``figure.png`` and ``metrics.json`` to ``out_dir``.
 
-        ``trajectory=False`` skips the CSV (a :class:`tfservo.runner.observers.TrajectoryWriter` streamed it already);
-        ``figure`` defaults to the scenario's ``recording.figure``; ``metrics=False`` leaves metrics.json to a
-        later :meth:`write_metrics`. The recording is an observer's (:class:`tfservo.runner.observers.RerunRecorder`).
-        Every file is written to a temporary name, then renamed (:mod:`tfservo.runner.outputs`); a file that cannot be
-        written is listed in :attr:`output_errors` and the others are still written; metrics.json comes last and
-        lists them. Unless this process holds ``out_dir`` already (:func:`tfservo.apps.api.run_scenario` writing its
-        run there), the directory is locked meanwhile (:class:`tfservo.runner.outputs.RunDir`: another process writing
-        there is an :class:`tfservo.runner.outputs.OutputError`) and the files this call writes, and a figure.png it
-        does not, are cleared first (no stale figure beside the new metrics).
-        """
-        out = Path(out_dir)
-        if RunDir.is_held(out):
-            return self._save(out, trajectory, figure, metrics)
-        names = ["scenario.resolved.yaml", "figure.png"]
-        names += ["trajectory.csv"] if trajectory else []
-        names += ["metrics.json"] if metrics else []
-        with RunDir(out, files=tuple(names)):
-            return self._save(out, trajectory, figure, metrics)
+class Observer(Protocol):
+    """Watches a run: metrics, progress, files, recordings. Subclass :class:`tfservo.BaseObserver` for no-ops."""
 
-    def _save(self, out: Path, trajectory: bool, figure: bool | None, metrics: bool) -> Path:
-        self._try(out / "scenario.resolved.yaml", lambda p: write_text_atomic(p, self.scenario.to_yaml()))
-        if trajectory:
-            self._try(out / "trajectory.csv", self._write_csv)
-        want_figure = self.scenario.recording.figure if figure is None else figure
-        if want_figure and len(self.trajectory) > 1:
-            self._try(out / "figure.png", self._write_figure)
-        if metrics:
-            self.write_metrics(out)
-        return out
+    def on_start(self, sim: Simulation) -> None:
+        """Before the first step (the parts are built, the world is at the initial pose)."""
+        ...
 
-    def write_metrics(self, out_dir: Path | str) -> Path | None:
-        """Write ``metrics.json`` (strict JSON: null for undefined values) with :attr:`output_errors`; returns
-        its path, or None when it could not be written (then listed in :attr:`output_errors`)."""
-        path = Path(out_dir) / "metrics.json"
-        self.metrics["output_errors"] = list(self.output_errors)
-        ok = self._try(path, lambda p: write_text_atomic(p, strict_json(self.metrics)))
-        return path if ok else None
+    def on_frame(self, t: float, frame: Measurement) -> None:
+        """A camera frame taken at t [s] (before it is used)."""
+        ...
 
-    def _try(self, path: Path, write: Callable[[Path], object]) -> bool:
-        try:
-            write(path)
-            return True
-        except Exception as e:  # one output failing must not lose the others (issue 10, item 5)
-            self.output_errors.append(f"{path.name}: {type(e).__name__}: {e}")
-            return False
+    def on_step(self, step: Step) -> None:
+        """One control step done (its row of the trajectory)."""
+        ...
 
-    def _write_csv(self, path: Path) -> None:
-        f = AtomicFile(path)
-        try:
-            f.fh.write(csv_header() + format_rows(self.trajectory.array()))
-        except BaseException:
-            f.discard()
-            raise
-        f.commit()
+    def on_event(self, t: float, level: str, text: str) -> None:
+        """Something happened at t [s]: level ``info``, ``warn`` or ``error``."""
+        ...
 
-    def _write_figure(self, path: Path) -> None:
-        from tfservo.apps.figures import plot_result
+    def on_finish(self, result: Result) -> None:
+        """The run ended (completed, failed or interrupted); ``result`` holds metrics and checks."""
+        ...
 
-        with atomic_path(path) as tmp:
-            plot_result(self, tmp)
+
+class RunMetrics(Observer, Protocol):
+    """The observer that makes ``Result.metrics`` (:class:`tfservo.runner.observers.MetricsObserver`)."""
+
+    def metrics(self, sim: Simulation, *, wall_s: float, error: str | None, interrupted: bool) -> dict[str, Any]:
+        """metrics.json of the run so far, with the ``expect:`` checks."""
+        ...
 
 
 class StageClock:
@@ -225,14 +159,19 @@ class StageClock:
 class Simulation:
     """The control loop over its parts; each part is replaceable (see :func:`tfservo.build`).
 
+    It takes its parts and plain numbers, never a scenario (:func:`tfservo.build` turns one into these): the
+    control period ``dt`` [s], the simulated ``duration`` [s] (``n_steps`` = round(duration / dt) steps after the
+    one at t = 0), the camera's frame period ``camera_period_s`` [s], ``max_lost_s`` [s] (the run fails when the
+    target is lost longer), ``feedforward`` (the controller is told the reference's c_r, eq. 16).
+
     ``theory``: the values known before the run (eps_f, k, sigma_min_C_bar, k_s, cr_max, eps_bar, and the a-priori
     bounds of :func:`tfservo.runner.theory.bound_names` with a ``prior`` summary); ``build_s``:
     seconds spent building (calibration included), counted in the run's wall time. Observers attached with
-    :meth:`start` (or :meth:`run`) see every frame, step and event; the first is always the
-    :class:`tfservo.runner.observers.MetricsObserver` that makes ``Result.metrics``.
+    :meth:`start` (or :meth:`run`) see every frame, step and event; the first is always ``metrics_observer``
+    (:class:`tfservo.runner.observers.MetricsObserver`, which the builder makes) when given: it makes
+    ``Result.metrics``. ``scenario`` is a label handed to the Result (the loop never reads it).
     """
 
-    scenario: Scenario
     world: World
     camera: Camera
     estimator: Estimator | OracleEstimator
@@ -240,6 +179,11 @@ class Simulation:
     pan: PanControl
     motion: Motion
     geometry: Geometry
+    dt: float  #: the control period [s]
+    duration: float  #: simulated time [s]: the last step is at t = n_steps dt
+    camera_period_s: float  #: time between camera frames [s]
+    max_lost_s: float = 1.0  #: the run fails once the target has been lost longer than this [s]
+    feedforward: bool = False  #: give the controller the reference's body velocity c_r(t) (eq. 16)
     calibration: Calibration | None = None
     lowpass: LowPass | None = None
     theory: dict[str, Any] = field(default_factory=dict)
@@ -255,16 +199,13 @@ class Simulation:
     #: rows the in-memory :attr:`trajectory` holds at most (evenly decimated beyond, ``Trajectory.max_rows``);
     #: None: every step. The metrics see every step either way (:class:`tfservo.runner.metrics.RunningMetrics`).
     trajectory_max_rows: int | None = None
+    metrics_observer: RunMetrics | None = None  #: makes ``Result.metrics`` (None: only the run's state)
+    scenario: Scenario | None = None  #: what the run was built from: a label for the Result, never read here
 
     def __post_init__(self) -> None:
-        from tfservo.runner.observers import MetricsObserver
-
-        rate = self.scenario.controller.rate_hz
-        self.dt = 1.0 / rate
-        self.n_steps = int(round(self.scenario.duration * rate))
+        self.n_steps = int(round(self.duration / self.dt))
         self.trajectory = Trajectory(min(self.n_steps + 1, _PREALLOCATE_ROWS))  # grows as needed
-        self.metrics_observer = MetricsObserver()
-        self.observers: list[Observer] = [self.metrics_observer]
+        self.observers: list[Observer] = [] if self.metrics_observer is None else [self.metrics_observer]
         self.i = 0
         self.loop: Loop | None = None  #: the control step (:class:`tfservo.runner.loop.Loop`), from :meth:`start`
         self._warnings: dict[str, int] = {}
@@ -289,6 +230,7 @@ class Simulation:
         """True once the last step (t = duration) has been taken."""
         return self.i > self.n_steps
 
+    # -------------------------------------------------------------------------------------------- observers
     @property
     def lost_frames(self) -> int:
         """Camera frames with fewer than three valid points so far."""
@@ -332,7 +274,7 @@ class Simulation:
         oracle = isinstance(est, OracleEstimator)  # a runtime protocol check: once, not per step
         if not oracle:
             est = lanes.scalar_lanes(est, "lane_estimate", "estimate", _scalar_estimator)
-        scn, lost = self.scenario, self.on_lost
+        lost = self.on_lost
         return Loop(
             world=self.world,
             world_lanes=hook("world", lanes.world_lanes(self.world)),
@@ -345,9 +287,9 @@ class Simulation:
             motion=self.motion,
             dt=self.dt,
             n_steps=self.n_steps,
-            camera_rate_hz=scn.camera.rate_hz,
-            max_lost_s=scn.camera.max_lost_s,
-            feedforward=scn.controller.feedforward,
+            camera_period_s=self.camera_period_s,
+            max_lost_s=self.max_lost_s,
+            feedforward=self.feedforward,
             oracle=oracle,
             lowpass=self.lowpass,
             on_lost=lost.policy if lost is not None else "fail",
@@ -355,7 +297,7 @@ class Simulation:
             cx=lost.cx if lost is not None else 0.0,
             event=self.event,
             on_frame=self._on_frame,
-            segments=[(seg.t0, seg.describe()) for seg in self.motion.segments(scn.duration)],
+            segments=[(seg.t0, seg.describe()) for seg in self.motion.segments(self.duration)],
         )
 
     def event(self, t: float, level: str, text: str) -> None:
@@ -420,7 +362,8 @@ class Simulation:
 
     def _on_frame(self, t: float, fr: lanes.Frame) -> None:
         # the metrics take a frame's detection error, which only a camera that detects has (fr.base)
-        watchers = self._frame_watchers if fr.base is None else [self.metrics_observer, *self._frame_watchers]
+        mo = self.metrics_observer
+        watchers = self._frame_watchers if fr.base is None or mo is None else [mo, *self._frame_watchers]
         if watchers:
             meas = self._measurement(fr)
             for obs in watchers:
@@ -429,7 +372,7 @@ class Simulation:
 
     def _flush_metrics(self) -> None:
         """Add the rows since the last flush to the running metrics (one numpy pass per block)."""
-        running = self.metrics_observer.running
+        running = getattr(self.metrics_observer, "running", None)
         if self._metrics_from_trajectory:
             if self._unfed and running is not None:
                 block = self.trajectory.array()[-self._unfed :]
@@ -469,10 +412,13 @@ class Simulation:
             self._check_warnings(self.t)
         wall_s = self.build_s + time.perf_counter() - self._t_start
         self._flush_metrics()
-        metrics = self.metrics_observer.metrics(self, wall_s=wall_s, error=error, interrupted=interrupted)
+        if self.metrics_observer is not None:
+            metrics = self.metrics_observer.metrics(self, wall_s=wall_s, error=error, interrupted=interrupted)
+        else:
+            metrics = {"error": error, "interrupted": interrupted, "wall_s": wall_s}
         if interrupted:
             metrics["stopped_in"] = "loop"
-        self._result = Result(self.scenario, self.trajectory, metrics, error, interrupted, self.output_errors)
+        self._result = Result(self.trajectory, metrics, error, interrupted, self.output_errors, self.scenario)
         for obs in self.observers:
             try:
                 obs.on_finish(self._result)
