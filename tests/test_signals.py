@@ -36,12 +36,12 @@ if stage == "build":
         return orig_cal(*a, **k)
     tfservo.runner.adapters.calibrate = calibrate
 elif stage == "loop":
-    orig_step = tfservo.runner.simulation.Simulation.step
-    def step(self):
+    orig_step = tfservo.runner.simulation.Simulation._step  # what run() calls each step (step() wraps it)
+    def step(self, want_step):
         if self.i == 300:
             mark.touch()
-        return orig_step(self)
-    tfservo.runner.simulation.Simulation.step = step
+        return orig_step(self, want_step)
+    tfservo.runner.simulation.Simulation._step = step
 elif stage == "writing":
     orig_plot = tfservo.apps.figures.plot_run
     def plot_run(*a, **k):
