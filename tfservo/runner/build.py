@@ -19,12 +19,12 @@ import numpy as np
 
 from tfservo.core.interfaces import Camera, Controller, Estimator, Motion, OracleEstimator, PanControl, World
 from tfservo.core.types import Intrinsics
-from tfservo.laws import se2, sensor
+from tfservo.laws import expr, se2, sensor
 from tfservo.parts import faults
 from tfservo.parts.calibration import Calibration
 from tfservo.parts.camera import LowPass
 from tfservo.parts.control import PanTracker
-from tfservo.runner import theory
+from tfservo.runner import bounds, theory
 from tfservo.runner.observers import MetricsObserver
 from tfservo.runner.registry import REGISTRY
 from tfservo.runner.scenario import Scenario
@@ -66,6 +66,27 @@ def _signal_star(scn: Scenario, geom: sensor.Geometry, intr: Intrinsics) -> np.n
     """s* = phi_s(0, xi*) in scenario units (the signal at the reference), from the world's geometry."""
     s = sensor.phi_s(np.zeros(3), scn.camera.pan.xi_star, geom)
     return intr.to_pixels(s) if scn.camera.units == "pixels" else s
+
+
+def _check_bounds(scn: Scenario, th: dict[str, Any]) -> None:
+    """BuildError naming the ``expect:`` bound whose expression cannot be computed with the theory's values known
+    before the run (``k/(k - k)``: a division by zero, an overflow); a bound that needs a quantity measured on the
+    run is computed after it (:func:`tfservo.runner.metrics.run_checks`: the check fails, with the reason)."""
+    for name in type(scn.expect).model_fields:
+        text = getattr(getattr(scn.expect, name), "le", None)
+        if not isinstance(text, str):
+            continue
+        e = bounds.parse(text)
+        used = sorted(e.used)
+        env = {n: th.get(n) for n in used}
+        if any(not isinstance(v, int | float) for v in env.values()):
+            continue  # measured on the run, or unknown for this scenario (the check reports it)
+        try:
+            e(env)
+        except expr.ExpressionError as err:
+            values = ", ".join(f"{n} = {env[n]:.6g}" for n in used)
+            src = scn.origin.get("source")
+            raise BuildError(f"{src + ': ' if src else ''}expect.{name}.le: {err} (with {values})") from None
 
 
 def build(
@@ -142,6 +163,7 @@ def _build(
     th |= {"k_s": k_s, "cr_max": cr_max, "eps_bar": th["eps_f"] + cr_max / th["k"]}
     prior = _prior(ctx, controller, estimator, pan)
     th |= theory.theory_numbers(prior)
+    _check_bounds(scn, th)
     g_om0 = se2.compose(np.zeros(3), np.asarray(scn.robot.initial_error, dtype=float))
     ctx.world.reset(np.zeros(3), g_om0, scn.robot.initial_xi)
     lowpass = LowPass(scn.camera.lowpass_hz) if scn.camera.lowpass_hz else None

@@ -278,16 +278,21 @@ def run_checks(expect: Expect, m: Mapping[str, Any]) -> list[dict[str, Any]]:
 
     def le(name: str, value: Any, bound_spec: float | str, why_missing: str) -> None:
         missing = _missing_names(bound_spec, env)
+        failed = None  # why the bound's expression has no value (a division by zero, an overflow)
         try:
             b = bounds.evaluate(bound_spec, env)
         except (ZeroDivisionError, KeyError, TypeError):  # TypeError: a quantity unknown for this run (None)
             b = float("nan")
+        except ValueError as e:  # tfservo.laws.expr.ExpressionError
+            b, failed = float("nan"), str(e)
         expr_s = str(bound_spec)
         if _is_missing(value):
             out.append(_entry(name, value, b, expr_s, "<=", NOT_EVALUATED, why_missing))
         elif not np.isfinite(b) and missing and set(missing) <= set(RUN_MEASURED_NAMES):
             why = f"the bound needs {', '.join(missing)}, not measured on this run ({ran})"
             out.append(_entry(name, value, b, expr_s, "<=", NOT_EVALUATED, why))
+        elif failed is not None:
+            out.append(_entry(name, value, b, expr_s, "<=", FAIL, f"no bound: {failed}"))
         elif not np.isfinite(b) or b <= 0:
             why = f"no bound: {', '.join(missing)} unknown for this scenario" if missing else f"bound {b:g} is not > 0"
             out.append(_entry(name, value, b, expr_s, "<=", FAIL, why))
