@@ -211,7 +211,7 @@ def test_substep_limit_counts_the_finest_internal_step():
         scenario.from_dict(dict(slow, backend="mujoco"))
     with pytest.raises(scenario.ScenarioError, match=r"in steps of 0.002 s \(the physics timestep\)"):
         scenario.from_dict(dict(slow, backend="mujoco"))
-    raised = dict(slow, backend="mujoco", limits={"max_substeps": 500_000_000})
+    raised = dict(slow, backend="mujoco", limits={"max_substeps": 500_000_000, "max_render_megapixels": 1e8})
     assert scenario.from_dict(raised).limits.max_substeps == 500_000_000
     finer = dict(raised, physics={"timestep": 0.001})
     with pytest.raises(scenario.ScenarioError, match=r"1e\+09 steps"):

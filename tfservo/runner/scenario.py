@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import json
 import math
 import typing
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 import yaml
 from pydantic import (
     BaseModel,
@@ -381,6 +383,15 @@ class Limits(_Strict):
     #: timestep, the target motion's integration sub-step): what a very low control rate would otherwise hide
     #: (rate_hz 1e-6 for 1e6 s is one control step and 5e8 physics steps); 1e8 is 55 h of MuJoCo at 2 ms
     max_substeps: Annotated[int, Field(ge=1)] = 100_000_000
+    #: camera frames the model-free calibration takes (:func:`calibration_frames`: samples x frames per pose, and the
+    #: reference's frames), ``auto`` values as the run resolves them; 20000 is ~2 s with a projection camera and
+    #: ~4 min of software rendering at 640x480 (the shipped scenarios take at most 306, the noise sweep 2176)
+    max_calibration_frames: Annotated[int, Field(ge=1)] = 20_000
+    #: the MuJoCo camera's rendering work (:func:`render_megapixels`): pixels x rendered frames (run and
+    #: calibration) x MSAA samples, x3 with shadows, x8 for the full scene, in millions; 1e5 is ~100 times the
+    #: largest shipped scenario (mujoco_fig5: 90 s at 640x480 and 30 Hz, ~840), ~1 h of software GL at 640x480,
+    #: and 124 frames (~1 min) of a 4096x4096 camera with 16x MSAA and shadows
+    max_render_megapixels: PosFloat = 100_000.0
 
 
 class Recording(_Strict):
@@ -538,6 +549,29 @@ class Scenario(_Strict):
         return self
 
     @model_validator(mode="after")
+    def _costs(self) -> Scenario:
+        """The ``limits:`` on the calibration's frames and the rendering work, and the motion's expressions on the
+        run's time grid (:func:`check_expression_motion`), before the run."""
+        lim = self.limits
+        n = calibration_frames(self)
+        if n > lim.max_calibration_frames:
+            raise ValueError(
+                f"estimator.calibration: the calibration takes {n:.3g} camera frames (samples x frames per pose, and"
+                f" the reference's), over limits.max_calibration_frames = {lim.max_calibration_frames} (raise it to"
+                " calibrate longer)"
+            )
+        mp = render_megapixels(self)
+        if mp > lim.max_render_megapixels:
+            raise ValueError(
+                f"camera: rendering {self.camera.width}x{self.camera.height} px at {self.camera.rate_hz:g} Hz for"
+                f" {self.duration:g} s (msaa_samples {self.camera.msaa_samples}, shadows {self.camera.shadows}, scene"
+                f" {self.camera.scene}) is {mp:.3g} megapixels of work, over limits.max_render_megapixels ="
+                f" {lim.max_render_megapixels:g} (raise it to render more)"
+            )
+        check_expression_motion(self)
+        return self
+
+    @model_validator(mode="after")
     def _consistency(self) -> Scenario:
         if self.camera.pan.ks == "auto" and self.estimator.kind != "model_free":
             raise ValueError("camera.pan.ks: 'auto' needs estimator.kind model_free (it uses the calibrated Jacobian)")
@@ -572,6 +606,127 @@ def estimated_output_bytes(scn: Scenario) -> float:
             frames = scn.duration * scn.camera.rate_hz / scn.recording.image_every
             size += frames * scn.camera.width * scn.camera.height / 4
     return size
+
+
+RENDER_SHADOW_WEIGHT = 3.0  #: render cost of shadows and reflections, against none (~30 ms vs ~13 ms a frame)
+RENDER_FULL_SCENE_WEIGHT = 8.0  #: render cost of ``camera.scene: full`` against ``minimal`` (~8x in software GL)
+
+
+def rendered(scn: Scenario) -> bool:
+    """Whether the scenario's camera renders images (the MuJoCo backend's ``rendered`` sensor)."""
+    return scn.backend == "mujoco" and (scn.camera.sensor or "rendered") == "rendered"
+
+
+def calibration_frames(scn: Scenario) -> int:
+    """The camera frames the model-free calibration takes (0 for another estimator): samples x frames per pose,
+    and the reference's frames (``frames``, or 4 x ``frames`` when averaged), with ``auto`` values resolved as the
+    run resolves them (:func:`tfservo.parts.calibration.design`)."""
+    if scn.estimator.kind != "model_free":
+        return 0
+    from tfservo.parts.calibration import DETECTION_PX, design
+
+    c = scn.estimator.calibration
+    noise = scn.camera.noise_px
+    d = design(
+        noise,
+        DETECTION_PX if rendered(scn) and noise > 0 else 0.0,
+        samples=c.samples,
+        dg=c.dg,
+        dxi=c.dxi,
+        frames=c.frames,
+        pairs=c.pairs,
+    )
+    return d.samples * d.frames + (d.frames if d.frames == 1 else 4 * d.frames)
+
+
+def render_megapixels(scn: Scenario) -> float:
+    """The rendering work of a run (millions; 0 without a rendered camera): width x height x the frames rendered
+    (one per camera period over the run, and the calibration's) x max(1, msaa_samples), weighted by
+    :data:`RENDER_SHADOW_WEIGHT` with shadows and :data:`RENDER_FULL_SCENE_WEIGHT` for the full scene."""
+    if not rendered(scn):
+        return 0.0
+    cam = scn.camera
+    frames = math.floor(scn.duration * cam.rate_hz) + 1 + calibration_frames(scn)
+    weight = max(1, cam.msaa_samples) * (RENDER_SHADOW_WEIGHT if cam.shadows else 1.0)
+    weight *= RENDER_FULL_SCENE_WEIGHT if cam.scene == "full" else 1.0
+    return cam.width * cam.height * frames * weight / 1e6
+
+
+#: time points per block when a motion's expressions are evaluated on the run's grid (bounded memory)
+_GRID_BLOCK = 1 << 19
+
+
+def check_expression_motion(scn: Scenario) -> None:
+    """ValueError naming the component and the time when an ``expression`` motion's c_r cannot be computed at a
+    time the run evaluates it (division by zero, overflow, a function out of its domain): the grids of ||c_r||_max
+    (:meth:`tfservo.parts.motion.FunctionMotion.cr_max`) and of the theory's sampling, the control steps, and the
+    midpoints of the integration sub-steps (kinematic and batched runs: of each control period; MuJoCo: of each
+    physics step). Evaluated on numpy arrays, block by block; cached for a sweep's many points."""
+    m = scn.target.motion
+    if not isinstance(m, ExpressionSpec) or not any(isinstance(c, str) for c in m.c_r):
+        return
+    step = None
+    if scn.backend == "mujoco":
+        step = scn.physics.timestep if scn.physics.timestep is not None else MJCF_TIMESTEP_S
+    err = _grid_failure(
+        tuple(c if isinstance(c, str) else "" for c in m.c_r),
+        math.inf if m.until is None else float(m.until),
+        float(m.max_step_s),
+        float(scn.duration),
+        1.0 / scn.controller.rate_hz,
+        step,
+    )
+    if err is not None:
+        raise ValueError(err)
+
+
+@functools.lru_cache(maxsize=64)
+def _grid_failure(
+    texts: tuple[str, ...], t_end: float, max_step: float, duration: float, dt: float, physics_h: float | None
+) -> str | None:
+    parsed = [(i, expr.parse(c, ("t",))) for i, c in enumerate(texts) if c]
+    for ts in _motion_times(t_end, max_step, duration, dt, physics_h):
+        ts = ts[(ts >= 0.0) & (ts < t_end)]  # c_r = 0 from t_end on: the expressions are not evaluated there
+        for i, e in parsed:
+            bad = expr.first_failure(e, {"t": ts})
+            if bad is not None:
+                k, why = bad
+                return f"target.motion.c_r: component {i}: {why} at t = {float(ts[k])!r} s in {texts[i]!r}"
+    return None
+
+
+def _motion_times(
+    t_end: float, max_step: float, duration: float, dt: float, physics_h: float | None
+) -> Iterator[np.ndarray]:
+    """Blocks of the times [s] where a run evaluates a function motion (see :func:`check_expression_motion`)."""
+    from tfservo.parts.motion import CR_MAX_SAMPLES
+
+    t1 = min(duration, t_end)
+    n = max(CR_MAX_SAMPLES, int(t1 / max_step) + 1)  # FunctionMotion.cr_max's linspace(0, t1, n)
+    step = t1 / (n - 1)
+    for a in range(0, n, _GRID_BLOCK):
+        ts = np.arange(a, min(n, a + _GRID_BLOCK)) * step
+        if a + _GRID_BLOCK >= n:
+            ts[-1] = t1
+        yield ts
+    yield np.linspace(0.0, t1, 2001)[:-1]  # tfservo.runner.theory.motion_stats
+    n_steps = int(round(duration / dt))
+    periods = [(dt, n_steps)]
+    if physics_h is not None:
+        periods.append((physics_h, max(0, round(duration / physics_h))))
+    for h_step, count in periods:
+        carry = 0.0  # t accumulated step by step (t += h), as the worlds do
+        for a in range(0, count + 1, _GRID_BLOCK):
+            idx = np.arange(a, min(count + 1, a + _GRID_BLOCK))
+            summed = np.cumsum(np.concatenate([[carry], np.full(len(idx) - 1, h_step)]))  # sequential sums
+            carry = float(summed[-1]) + h_step
+            for starts in (idx * h_step, summed):  # t = i h (the loop, batched runs) and t += h (the worlds)
+                yield starts  # the control steps (c_r for the feed-forward)
+                ends = np.minimum(starts + h_step, t_end)  # FunctionMotion.integrate cuts a step at t_end
+                n_sub = np.maximum(1, np.ceil((ends - starts) / max_step - 1e-9))
+                h = (ends - starts) / n_sub
+                for k in range(int(n_sub.max(initial=1))):
+                    yield (starts + (k + 0.5) * h)[k < n_sub]
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:
