@@ -352,6 +352,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from tfservo.apps.sweep import SweepError, load_sweep, run_sweep
 
     try:
+        if args.max_runs is not None and args.max_runs < 1:
+            raise InputError(f"--max-runs {args.max_runs}: must be a positive number of runs")
         sweep = load_sweep(Path(args.sweep), ci=args.ci)
         out = Path(args.out) if args.out else Path("runs") / sweep.spec.name
         check_out_dir(out)

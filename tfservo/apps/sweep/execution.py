@@ -288,9 +288,11 @@ def run_sweep(
     workers = workers if workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise SweepError(f"workers: must be >= 1 (got {workers})")
+    if max_runs is not None and max_runs < 1:
+        raise SweepError(f"max_runs: must be >= 1 (got {max_runs})")
     if executor == "ray":
         _import_ray()  # before anything is written: a missing Ray is bad input
-    runs = expand(sweep)
+    runs = expand(sweep, log)
     duplicates = sweep.spec.n_points * sweep.spec.repetitions - len(runs)
     out = Path(out_dir)
     try:  # one sweep at a time in out (two would race on its parts): the lock of a run directory

@@ -15,7 +15,8 @@ import copy
 import hashlib
 import itertools
 import json
-from collections.abc import Container, Sequence
+import time
+from collections.abc import Callable, Container, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -93,11 +94,21 @@ def _short(params: dict[str, Any]) -> str:
     return ", ".join(f"{k}={json.dumps(v)}" for k, v in params.items())
 
 
-def expand(sweep: Sweep) -> list[Run]:
+#: An expansion of more runs than this logs a progress line every :data:`PROGRESS_S` seconds.
+PROGRESS_RUNS = 10_000
+PROGRESS_S = 5.0
+
+
+def expand(sweep: Sweep, log: Callable[[str], None] | None = None) -> list[Run]:
     """Every run of the sweep, in expansion order, duplicates (same resolved scenario and seed) dropped.
     Each point's scenario is validated here: :class:`SweepError` names the point and the field. (The spec's
-    validation has refused more than :data:`~tfservo.apps.sweep.spec.MAX_RUNS` already.)"""
+    validation has refused more than its ``limits.max_runs`` already, counted from the axes' sizes.) With ``log``,
+    an expansion of more than :data:`PROGRESS_RUNS` runs says how far it is every :data:`PROGRESS_S` seconds."""
     spec = sweep.spec
+    total = spec.n_points * spec.repetitions
+    t_start = t_said = time.perf_counter()
+    if log is not None and total > PROGRESS_RUNS:
+        log(f"tfservo: sweep {spec.name}: expanding {total} runs (each point validated)")
     keys = [a.key for a in spec.axes]
     axis_values: list[list[Any]] = []
     for a in spec.axes:
@@ -106,6 +117,9 @@ def expand(sweep: Sweep) -> list[Run]:
     seen: set[str] = set()
     index = 0
     for point in itertools.product(*axis_values):
+        if log is not None and total > PROGRESS_RUNS and time.perf_counter() - t_said > PROGRESS_S:
+            t_said = time.perf_counter()
+            log(f"  expanded {index}/{total} runs ({t_said - t_start:.0f} s)")
         params = dict(zip(keys, point, strict=True))
         try:
             scn = point_scenario(sweep, params)
@@ -162,7 +176,10 @@ def plan_tasks(sweep: Sweep, runs: Sequence[Run], *, batched: bool = True) -> li
 
 def pending(tasks: Sequence[Task], finished: Container[str], max_runs: int | None = None) -> list[Task]:
     """The tasks of the whole spec less their ``finished`` runs (run ids), so a resumed sweep runs the same
-    batches; with ``max_runs``, only the first tasks that hold that many runs (whole tasks)."""
+    batches; with ``max_runs`` (>= 1, else SweepError), only the first tasks that hold that many runs (whole
+    tasks)."""
+    if max_runs is not None and (isinstance(max_runs, bool) or not isinstance(max_runs, int) or max_runs < 1):
+        raise SweepError(f"max_runs: must be a positive number of runs (got {max_runs!r})")
     left: list[Task] = []
     n = 0
     for t in tasks:

@@ -62,6 +62,11 @@ CURVES: tuple[str, ...] = typing.get_args(Curve)
 #: Runs in one sweep at most (axes x repetitions; its table and plan are held in memory): a sweep expanding to
 #: more is refused (an axis mistake, most likely).
 MAX_RUNS = 1_000_000
+#: Runs a sweep may expand to unless its ``limits.max_runs`` says more: each run is validated and hashed before the
+#: first one starts, ~0.6 ms a run at every start and resume (20000: ~12 s; 20 times the largest shipped sweep)
+DEFAULT_MAX_RUNS = 20_000
+#: Scenario seeds are below this (numpy's and the scenario schema's range)
+SEED_LIMIT = 2**63
 
 _METRIC_KEY = re.compile(r"^[A-Za-z_]\w*(\[\d+\])*(\.[A-Za-z_]\w*(\[\d+\])*)*$")
 
@@ -295,6 +300,13 @@ class ExecutionSpec(_Strict):
     chunk_size: Annotated[int, Field(ge=1)] | None = None
 
 
+class SweepLimits(_Strict):
+    """``limits:`` of a sweep: its size, checked from the axes' sizes before anything is expanded or run."""
+
+    #: runs at most (the product of the axes' sizes times ``repetitions``), up to :data:`MAX_RUNS`
+    max_runs: Annotated[int, Field(ge=1, le=MAX_RUNS)] = DEFAULT_MAX_RUNS
+
+
 class SweepSpec(_Strict):
     """A sweep file, validated (see the module docstring). Units are those of the scenario keys it names."""
 
@@ -304,10 +316,11 @@ class SweepSpec(_Strict):
     set: dict[str, Any] = {}  #: fixed overrides of the base scenario: dotted key -> value (as ``--set``)
     axes: tuple[Axis, ...] = ()  #: the axes; the runs are their Cartesian product (times ``repetitions``)
     repetitions: Annotated[int, Field(ge=1)] = 1  #: runs per point, with scenario seeds seed, seed + 1, ...
-    seed: Annotated[int, Field(ge=0)] = 0  #: the first scenario seed, and the seed of the random draws
+    seed: Annotated[int, Field(ge=0, lt=SEED_LIMIT)] = 0  #: the first scenario seed, and the seed of the random draws
     metrics: Annotated[tuple[str, ...], Field(min_length=1)]  #: metrics.json keys to tabulate, dotted (``a.b[1].c``)
     plot: PlotSpec = PlotSpec()  #: summary plot extras
     execution: ExecutionSpec = ExecutionSpec()  #: task grouping
+    limits: SweepLimits = SweepLimits()  #: the sweep's size limit
     ci: dict[str, Any] | None = None  #: overrides merged into this spec by ``--ci`` (same keys as the top level)
 
     @field_validator("axes", mode="before")
@@ -367,9 +380,17 @@ class SweepSpec(_Strict):
 
     @model_validator(mode="after")
     def _run_count(self) -> SweepSpec:
-        n = self.n_points * self.repetitions
-        if n > MAX_RUNS:
-            raise ValueError(f"axes: {n:.3g} runs (the product of the axes times repetitions), over {MAX_RUNS}")
+        n = self.n_points * self.repetitions  # from the sizes: nothing is expanded yet
+        if n > self.limits.max_runs:
+            raise ValueError(
+                f"axes: {n:.3g} runs (the product of the axes times repetitions), over limits.max_runs ="
+                f" {self.limits.max_runs} (raise it, up to {MAX_RUNS}, for a larger sweep)"
+            )
+        last = self.seed + self.repetitions - 1
+        if last >= SEED_LIMIT:
+            raise ValueError(
+                f"seed: the repetitions run with scenario seeds {self.seed} to {last}, past 2^63 - 1 (lower seed)"
+            )
         return self
 
 
