@@ -556,7 +556,7 @@ class Scenario(_Strict):
         n = calibration_frames(self)
         if n > lim.max_calibration_frames:
             raise ValueError(
-                f"estimator.calibration: the calibration takes {n:.3g} camera frames (samples x frames per pose, and"
+                f"estimator.calibration: the calibration takes {n} camera frames (samples x frames per pose, and"
                 f" the reference's), over limits.max_calibration_frames = {lim.max_calibration_frames} (raise it to"
                 " calibrate longer)"
             )
