@@ -179,6 +179,8 @@ def test_a_sum_within_the_limits_is_a_bound():
 def test_calibration_frames_limit(capsys, tmp_path):
     """The issue's ``calibration.samples: 10000000`` (~14 min) is refused at once; the limit counts samples x
     frames and the reference's frames, and a scenario at it is admitted."""
+    with pytest.raises(scenario.ScenarioError, match="takes 10000001 camera frames"):  # first: fails fast unfixed
+        scenario.from_dict(yaml.safe_load(fig4_with(estimator__calibration__samples=10_000_000)))
     line = refused(
         capsys,
         tmp_path,
@@ -208,6 +210,8 @@ def test_render_work_limit(capsys, tmp_path):
     """A 4096^2 camera with 16x MSAA and shadows (0.5 s a frame) for 30 s: 7e5 megapixels of work, refused at once
     (it was admitted for 900,000 frames); at the limit it is admitted, a hair over it refused."""
     big = mujoco_camera(width=4096, height=4096, msaa_samples=16, shadows=True)
+    with pytest.raises(scenario.ScenarioError, match="over limits.max_render_megapixels"):  # first: fails fast
+        scenario.from_dict(dict(big, duration=30.0))
     text = yaml.safe_dump(dict(big, duration=30.0))
     line = refused(capsys, tmp_path, text, "camera: rendering 4096x4096 px at 30 Hz for 30 s")
     assert "(msaa_samples 16, shadows True, scene minimal) is 7.51e+05 megapixels of work" in line
