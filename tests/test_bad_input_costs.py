@@ -318,3 +318,28 @@ def test_max_runs_below_one_refused(capsys, tmp_path, n):
 
         run_sweep(sweep_file(tmp_path), tmp_path / "api", max_runs=int(n))
     assert not (tmp_path / "api").exists()
+
+
+def test_an_expression_failing_at_one_sweep_point_is_refused_before_the_sweep(capsys, tmp_path):
+    """1/(t - 8) runs for 5 s, not for 10: the point is named, exit 2, nothing written."""
+    base = tmp_path / "pole.yaml"
+    base.write_text(yaml.safe_dump(dict(yaml.safe_load(motion_with("0.01/(t-8)", 0, 0)), duration=5.0)))
+    data = yaml.safe_load(SWEEP.read_text())
+    data.pop("ci")
+    data |= {"scenario": str(base), "axes": [{"key": "duration", "values": [5.0, 10.0]}], "repetitions": 1}
+    f = tmp_path / "s.yaml"
+    f.write_text(yaml.safe_dump(data))
+    line = sweep_refused(capsys, tmp_path, str(f), "axes point (duration=10.0): target.motion.c_r: component 0")
+    assert "division by zero at t = 8.0 s" in line
+
+
+def test_check_reports_a_bad_expression_as_one_error_row(capsys, tmp_path):
+    """``tfservo check DIR``: the file is an ERROR row naming the field, check.json carries exit code 2."""
+    d = tmp_path / "in"
+    d.mkdir()
+    (d / "bad.yaml").write_text(motion_with("1/(t-t)", 0, 0))
+    rc, err = run_cli(capsys, "check", d, "--out", tmp_path / "o")
+    assert rc == 2 and "Traceback" not in err, err
+    report = yaml.safe_load((tmp_path / "o" / "check.json").read_text())
+    assert report["exit_code"] == 2 and [r["status"] for r in report["rows"]] == ["error"]
+    assert "target.motion.c_r: component 0: division by zero at t = 0.0 s" in report["rows"][0]["error"]
