@@ -26,6 +26,7 @@ from tfservo.apps.sweep import plan as sweep_plan
 from tfservo.apps.sweep import spec as sweep_spec
 from tfservo.laws import expr
 from tfservo.parts import motion
+from tfservo.parts.worlds.physics import MJCF_TIMESTEP_S
 from tfservo.runner import metrics, scenario
 
 
@@ -81,9 +82,13 @@ def test_a_pole_between_the_sampling_grids_is_found_at_an_integration_midpoint(c
     refused(capsys, tmp_path, motion_with(f"1/(t - {t_mid!r})", 0, 0), f"division by zero at t = {t_mid!r} s")
 
 
-def test_the_grid_holds_every_time_a_run_evaluates_the_motion():
-    """The validation grid (scenario._motion_times) is a superset of the times a kinematic run with the
-    feed-forward calls c_r(t) at: cr_max, the theory's samples, the control steps and the midpoint rule."""
+@pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
+def test_the_grid_holds_every_time_a_run_evaluates_the_motion(backend):
+    """The validation grid (scenario._motion_times) is a superset of the times a run with the feed-forward calls
+    c_r(t) at: cr_max, the theory's samples, the control steps and the midpoint rule (of each control period, or of
+    each MuJoCo physics step)."""
+    if backend == "mujoco":
+        pytest.importorskip("mujoco")
     seen: list[float] = []
 
     def f(t: float) -> tuple[float, float, float]:
@@ -91,12 +96,16 @@ def test_the_grid_holds_every_time_a_run_evaluates_the_motion():
         return (0.1 * math.sin(t), 0.0, 0.05)
 
     data = yaml.safe_load(motion_with("0.1 * sin(t)", 0, 0.05, max_step_s=0.004))
-    data |= {"duration": 1.5, "recording": {"enabled": False, "figure": False}}
+    data |= {"duration": 1.5, "recording": {"enabled": False, "figure": False}, "backend": backend}
     data["controller"] = dict(data["controller"], feedforward=True)
+    physics_h = None
+    if backend == "mujoco":
+        data["camera"] = dict(data["camera"], sensor="projection")  # the motion's times, not the renderer's
+        physics_h = MJCF_TIMESTEP_S
     scn = scenario.from_dict(data)
     fm = motion.FunctionMotion(f, math.inf, 0.004)
     tfservo.build(scn, motion=fm, log=lambda s: None).run()
-    grid = np.concatenate(list(scenario._motion_times(math.inf, 0.004, 1.5, 1.0 / 30.0, None)))
+    grid = np.concatenate(list(scenario._motion_times(math.inf, 0.004, 1.5, 1.0 / 30.0, physics_h)))
     missing = set(seen) - set(grid.tolist())
     assert seen and not missing, sorted(missing)[:5]
 
@@ -343,3 +352,13 @@ def test_check_reports_a_bad_expression_as_one_error_row(capsys, tmp_path):
     report = yaml.safe_load((tmp_path / "o" / "check.json").read_text())
     assert report["exit_code"] == 2 and [r["status"] for r in report["rows"]] == ["error"]
     assert "target.motion.c_r: component 0: division by zero at t = 0.0 s" in report["rows"][0]["error"]
+
+
+def test_a_value_the_check_did_not_see_is_still_a_clear_error():
+    """A custom world evaluating c_r at another time: the run fails with the time and the expression (a
+    ValueError), never a ZeroDivisionError or a complex number."""
+    m = motion.expression_motion(["1/(t - 5.001)", "0", "(-1)**t"])
+    with pytest.raises(expr.ExpressionError, match=r"target.motion.c_r at t = 5.001 s: division by zero in"):
+        m.c_r(5.001)
+    with pytest.raises(expr.ExpressionError, match="a negative number to a fractional power in '\\(-1\\)\\*\\*t'"):
+        m.c_r(0.5)

@@ -176,7 +176,10 @@ def expression_motion(
 
     def function(t: float) -> tuple[float, float, float]:
         env = {"t": t}
-        return float(parts[0](env)), float(parts[1](env)), float(parts[2](env))
+        try:
+            return float(parts[0](env)), float(parts[1](env)), float(parts[2](env))
+        except expr.ExpressionError as e:  # at a time the scenario's check did not see (a custom world's)
+            raise expr.ExpressionError(f"target.motion.c_r at t = {t!r} s: {e}") from None
 
     label = "c_r = (" + ", ".join(str(c) for c in c_r) + ")"
     return FunctionMotion(function, until, max_step_s, label)
