@@ -10,7 +10,8 @@ checked); ``error`` (the file is
 invalid, or the scenario cannot be built: bad input); ``run_failed`` (the run failed, crashed or an output could
 not be written); ``interrupted``; ``not_run`` (the suite was stopped before it). The exit code: 3 if a run failed
 or the suite was interrupted, else 1 if a bound failed, else 2 if a file was invalid, else 0. ``check.json`` (under
-``out``) is rewritten after every row, so a stopped suite leaves the rows so far. One SIGINT (Ctrl-C), SIGTERM or
+``out``) is rewritten after every row, so a stopped suite leaves the rows so far; its ``exit_code`` is 3 until the
+last write (``finished``), which carries the code the suite returns. One SIGINT (Ctrl-C), SIGTERM or
 SIGHUP stops the whole suite: the current run stops cleanly with its outputs, the rest are ``not_run``.
 
 Each completed run is also compared with its golden entry (:func:`tfservo.runner.golden.for_suite`: the trajectory at a
@@ -183,7 +184,7 @@ def _run_suite(
     for r in rows:
         log(f"{r.name:<{width}}  {'':<9} {'ERROR':<11} {0.0:>7.1f}  [{r.error}]")
     t_all = time.perf_counter()
-    _write_check(out, rows, interrupted=False)
+    _write_check(out, rows, interrupted=False, finished=False)
     for f, scn in valid:
         if stop.requested:
             rows.append(Row(scn.name, str(f), "not_run", scn.backend, error=f"suite interrupted ({stop.name})"))
@@ -204,7 +205,7 @@ def _run_suite(
             log(f"{'':<{width}}  -> golden {d}")
         if row.golden is not None and row.golden.failed:
             log(f"{'':<{width}}  -> review, then accept with: tfservo check {f}{' --ci' if ci else ''} --update-golden")
-        _write_check(out, rows, interrupted=stop.requested)
+        _write_check(out, rows, interrupted=stop.requested, finished=False)
     counts = {s: sum(r.status == s for r in rows) for s in STATUS_EXIT}
     summary = ", ".join(f"{n} {s.replace('_', ' ')}" for s, n in counts.items() if n and s not in ("pass", "fail"))
     n_ne = sum(bool(count_statuses(r.checks)[NOT_EVALUATED]) for r in rows)
@@ -213,7 +214,7 @@ def _run_suite(
         f"{counts['pass']} passed, {counts['fail']} failed{ne}{', ' + summary if summary else ''} in "
         f"{time.perf_counter() - t_all:.1f} s"
     )
-    _write_check(out, rows, interrupted=stop.requested)
+    _write_check(out, rows, interrupted=stop.requested, finished=True)
     if stop.requested:
         print(f"tfservo: error: suite interrupted ({stop.name}); {counts['not_run']} scenario(s) not run")
     return exit_code(rows, stop.requested)
@@ -250,16 +251,27 @@ def _run_one(
         elif not checks_ok(row.checks, strict=strict):
             row.status = "fail"
         if row.status in ("pass", "fail"):  # a completed run: its golden entry (compared, or stored on update)
-            row.golden = golden.for_suite(f, scn.name, ci=ci, overrides=overrides, result=res, update=update_golden)
-            if row.golden.failed:  # the row says which values moved (row.golden); no error: the run completed
-                row.status = "fail"
+            try:
+                row.golden = golden.for_suite(f, scn.name, ci=ci, overrides=overrides, result=res, update=update_golden)
+            except Exception as e:  # a bug in the comparison must not end the suite (a bad file is `invalid`)
+                row.status, row.error = "run_failed", f"golden comparison: {type(e).__name__}"
+            else:
+                if row.golden.failed:  # the row says which values moved (row.golden); no error: the run completed
+                    row.status = "fail"
+                elif row.golden.status == "invalid":  # a bad golden file: bad input, this row only (a failed
+                    row.error = row.golden.error  # bound still fails the row: exit 1 outranks 2)
+                    row.status = "error" if row.status == "pass" else row.status
     row.wall_s = time.perf_counter() - t0
     return row
 
 
-def _write_check(out: Path | None, rows: list[Row], *, interrupted: bool) -> None:
-    """check.json: the rows so far, ``interrupted``, the exit code they give (strict JSON, written atomically)."""
+def _write_check(out: Path | None, rows: list[Row], *, interrupted: bool, finished: bool) -> None:
+    """check.json: the rows so far, ``interrupted``, ``finished`` and the exit code (strict JSON, written
+    atomically). Until the suite has finished, ``exit_code`` is 3 (:data:`EXIT_RUN`, "not done"), never a code that
+    claims success: a suite killed mid-way, or ended by an unexpected error, leaves a check.json that fails a CI
+    job reading it. The last write, at the end, carries the code the process exits with."""
     if out is None:
         return
-    doc = {"interrupted": interrupted, "exit_code": exit_code(rows, interrupted), "rows": [r.to_dict() for r in rows]}
+    code = exit_code(rows, interrupted) if finished else EXIT_RUN
+    doc = {"interrupted": interrupted, "finished": finished, "exit_code": code, "rows": [r.to_dict() for r in rows]}
     write_text_atomic(out / "check.json", strict_json(doc))

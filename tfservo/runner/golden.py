@@ -89,12 +89,14 @@ TOLERANCES: dict[str, Tolerance] = {
 @dataclass
 class Outcome:
     """The golden comparison of one run: ``status`` is ``match``, ``moved``, ``missing`` (no stored entry),
-    ``updated`` (rewritten), ``skipped`` (overrides given, or the run did not complete)."""
+    ``updated`` (rewritten), ``skipped`` (overrides given, or the run did not complete), ``invalid`` (the golden
+    file is not one: ``error`` says which field; it is neither compared nor rewritten)."""
 
-    status: str  #: match | moved | missing | updated | skipped
+    status: str  #: match | moved | missing | updated | skipped | invalid
     path: Path  #: the golden file
     diffs: list[str] = field(default_factory=list)  #: one line per value that moved (or changed on update)
     compared: int = 0  #: how many values were compared
+    error: str | None = None  #: why the golden file is invalid (``invalid``), naming the file and the field
 
     @property
     def failed(self) -> bool:
@@ -109,6 +111,8 @@ class Outcome:
             return f"golden: {len(self.diffs)} of {self.compared} values moved"
         if self.status == "updated":
             return "golden stored (new entry)" if self.compared == 0 else f"golden updated ({len(self.diffs)} changed)"
+        if self.status == "invalid":
+            return "golden file invalid"
         return f"golden {self.status}"
 
 
@@ -194,16 +198,101 @@ def compare(stored: Mapping[str, Any], current: Mapping[str, Any], tol: Toleranc
     return diffs, n
 
 
+#: Largest golden file read [bytes] (a shipped one is ~6 kB) and its deepest nesting (a golden file has 4 levels).
+MAX_GOLDEN_BYTES = 1 << 20
+MAX_GOLDEN_DEPTH = 6
+#: The entry keys of a form, the forms a file may hold, the most metrics an entry may store.
+ENTRY_KEYS = ("backend", "steps", "trajectory", "metrics")
+FORMS = ("ci", "full")
+MAX_METRICS = 1000
+_SEGMENT_KEY = re.compile(r"segment\[[0-9.e+-]{1,24},[0-9.e+-]{1,24}\]\.max_norm_g")
+
+
+class GoldenError(ValueError):
+    """A golden file that is not one (unreadable, not strict JSON, too deep or large, off the schema of
+    :func:`validate`): one line naming the file and the field, never the file's content."""
+
+
+def _nth(i: int) -> str:
+    return f"key {i + 1}"
+
+
+def _keys(path: Path, where: str, m: dict[str, Any], known: Sequence[str], required: Sequence[str]) -> None:
+    for i, k in enumerate(m):
+        if k not in known:
+            raise GoldenError(f"{path}: {where}{_nth(i)}: not one of {', '.join(known)}")
+    for k in required:
+        if k not in m:
+            raise GoldenError(f"{path}: {where}{k}: missing")
+
+
+def _value(v: Any) -> bool:
+    """A stored value: null, an integer within 2^63 or a finite float (never a boolean)."""
+    from tfservo.runner.runfiles import is_number
+
+    return v is None or is_number(v)
+
+
+def validate(data: Any, path: Path) -> dict[str, Any]:
+    """``data`` if it is a golden file of the scenario ``path.stem``: ``{"scenario": NAME, "forms": {FORM: entry}}``
+    with FORM in :data:`FORMS`; each entry exactly :data:`ENTRY_KEYS`: ``backend`` a short string or null,
+    ``steps`` an integer >= 0, ``trajectory`` ``t`` (at most len(TIME_FRACTIONS) finite times) and each of
+    :data:`COLUMNS` (that many finite numbers or nulls), ``metrics`` at most :data:`MAX_METRICS` keys of
+    :data:`METRICS` or ``segment[t0,t1].max_norm_g``, each a finite number or null. Else :class:`GoldenError`."""
+    if not isinstance(data, dict):
+        raise GoldenError(f"{path}: not a golden file (a JSON object expected)")
+    _keys(path, "", data, ("scenario", "forms"), ("scenario", "forms"))
+    if data["scenario"] != path.stem:
+        raise GoldenError(f"{path}: scenario: not {path.stem!r} (the file's name)")
+    forms = data["forms"]
+    if not isinstance(forms, dict):
+        raise GoldenError(f"{path}: forms: not an object")
+    _keys(path, "forms.", forms, FORMS, ())
+    for form, entry in forms.items():
+        w = f"forms.{form}."
+        if not isinstance(entry, dict):
+            raise GoldenError(f"{path}: forms.{form}: not an object")
+        _keys(path, w, entry, ENTRY_KEYS, ENTRY_KEYS)
+        b = entry["backend"]
+        if not (b is None or (isinstance(b, str) and len(b) <= 64)):
+            raise GoldenError(f"{path}: {w}backend: not a short string or null")
+        s = entry["steps"]
+        if not (isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= 2**63):
+            raise GoldenError(f"{path}: {w}steps: not an integer >= 0")
+        tr = entry["trajectory"]
+        if not isinstance(tr, dict):
+            raise GoldenError(f"{path}: {w}trajectory: not an object")
+        cols = ("t", *COLUMNS)
+        _keys(path, f"{w}trajectory.", tr, cols, cols)
+        t = tr["t"]
+        if not (isinstance(t, list) and len(t) <= len(TIME_FRACTIONS) and all(_value(x) and x is not None for x in t)):
+            raise GoldenError(f"{path}: {w}trajectory.t: not a list of at most {len(TIME_FRACTIONS)} finite times")
+        for c in COLUMNS:
+            col = tr[c]
+            if not (isinstance(col, list) and len(col) == len(t) and all(_value(x) for x in col)):
+                raise GoldenError(f"{path}: {w}trajectory.{c}: not a list of {len(t)} finite numbers or nulls")
+        mets = entry["metrics"]
+        if not isinstance(mets, dict) or len(mets) > MAX_METRICS:
+            raise GoldenError(f"{path}: {w}metrics: not an object of at most {MAX_METRICS} metrics")
+        for i, (k, v) in enumerate(mets.items()):
+            if k not in METRICS and not _SEGMENT_KEY.fullmatch(k):
+                raise GoldenError(f"{path}: {w}metrics, {_nth(i)}: not a stored metric")
+            if not _value(v):
+                raise GoldenError(f"{path}: {w}metrics.{k}: not a finite number or null")
+    return data
+
+
 def _read(path: Path) -> dict[str, Any]:
+    """The golden file at ``path`` (validated), or ``{}`` where there is none; :class:`GoldenError` if it is bad."""
+    from tfservo.runner.runfiles import FileError, load_json
+
     try:
-        data = json.loads(path.read_text())
+        data = load_json(path, max_bytes=MAX_GOLDEN_BYTES, max_depth=MAX_GOLDEN_DEPTH)
     except FileNotFoundError:
         return {}
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: not a golden file ({e})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: not a golden file (a JSON object expected)")
-    return data
+    except FileError as e:
+        raise GoldenError(f"{path}: not a golden file: {str(e).removeprefix(f'{path}: ')}") from None
+    return validate(data, path)
 
 
 def _write(path: Path, data: Mapping[str, Any]) -> None:
@@ -228,7 +317,10 @@ def check_run(
     path = golden_path(scenario_file, name)
     if not completed:
         return Outcome("skipped", path, ["the run did not complete"])
-    data = _read(path)
+    try:
+        data = _read(path)
+    except GoldenError as e:  # neither compared nor overwritten: a reviewer fixes or removes it
+        return Outcome("invalid", path, error=f"{e} (fix or remove it; --update-golden then stores a new one)")
     current = snapshot(trajectory, metrics)
     stored = data.get("forms", {}).get(form)
     tol = TOLERANCES.get(str(current["backend"]), TOLERANCES["mujoco"])
