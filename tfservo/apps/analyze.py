@@ -28,6 +28,7 @@ from tfservo.runner import theory
 from tfservo.runner.build import build
 from tfservo.runner.metrics import GAMMA1_FLOOR_FRAC, checks_ok
 from tfservo.runner.outputs import atomic_path, write_text_atomic
+from tfservo.runner.runfiles import check_metrics, load_json
 from tfservo.runner.scenario import Scenario
 from tfservo.runner.trajectory import Trajectory
 
@@ -88,18 +89,27 @@ def _predicted(a: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+#: Largest metrics.json ``--run`` reads [bytes].
+MAX_METRICS_BYTES = 16 << 20
+
+
 def _read_run(run_dir: Path) -> tuple[dict[str, Any], Trajectory]:
+    """metrics.json and trajectory.csv of ``run_dir``, read as untrusted input (regular files, size-capped, strict
+    JSON, the keys read of their types: :mod:`tfservo.runner.runfiles`); :class:`RunDirError` (one line naming the
+    file and the field or line, never the content) for anything else."""
     mp, tp = run_dir / "metrics.json", run_dir / "trajectory.csv"
     for p in (mp, tp):
-        if not p.is_file():
+        if not (p.exists() or p.is_symlink()):
             raise RunDirError(f"{run_dir}: no {p.name} (not a run directory)")
     try:
-        m = json.loads(mp.read_text())
+        m = check_metrics(load_json(mp, max_bytes=MAX_METRICS_BYTES), mp)
         tr = Trajectory.read_csv(tp)
-    except (OSError, ValueError) as e:
-        raise RunDirError(f"{run_dir}: unreadable run outputs ({type(e).__name__}: {e})") from None
-    if not isinstance(m, dict) or len(tr) < 2:
-        raise RunDirError(f"{run_dir}: metrics.json or trajectory.csv is empty")
+    except OSError as e:
+        raise RunDirError(f"{e.filename or run_dir}: cannot be read ({e.strerror or type(e).__name__})") from None
+    except ValueError as e:  # FileError and read_csv's errors name the file and the field or line
+        raise RunDirError(str(e)) from None
+    if len(tr) < 2:
+        raise RunDirError(f"{tp}: fewer than 2 rows (the run did not get going)")
     return m, tr
 
 

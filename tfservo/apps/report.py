@@ -10,7 +10,10 @@ table, the runs and the checks counted by status; below it, each run's figure, a
 HTML output is self-contained (figures embedded as base64 PNG; the links are relative to the report's folder);
 Markdown output links the figures the same way. Missing files or keys are shown as "–", never an error: a report
 is most useful exactly when some run went wrong. A run directory without metrics.json (a run killed before it
-finished) is a row marked ``no metrics``; an interrupted run shows where it stopped (``interrupted (loop)``).
+finished) is a row marked ``no metrics``; an interrupted run shows where it stopped (``interrupted (loop)``). A
+metrics.json or run.json that is not one (not strict JSON, too deep or large, a key of the wrong type:
+:mod:`tfservo.runner.runfiles`) is not shown: the row says which file and which field is wrong
+(``invalid metrics``).
 Files are read and linked only as regular files (a symlink planted as metrics.json or figure.png is neither
 followed nor embedded) and the page is written through a temporary file and a rename.
 """
@@ -19,7 +22,6 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import os
 from collections import Counter
 from dataclasses import dataclass, field
@@ -29,6 +31,7 @@ from typing import Any
 from tfservo.runner import runinfo
 from tfservo.runner.metrics import FAIL, NOT_EVALUATED, PASS, STATUSES, check_status, count_statuses
 from tfservo.runner.outputs import LOCK_NAME, RUN_FILES, read_regular, write_text_atomic
+from tfservo.runner.runfiles import check_metrics, load_json
 
 # Summary columns: (metrics key, header, format)
 COLUMNS = (
@@ -78,23 +81,28 @@ def is_run_dir(d: Path) -> bool:
 
 
 def _load(run_dir: Path) -> dict:
-    """metrics.json of a run as a dict (an ``_error`` key says why it could not be read, or that there is none).
-    Read only as a regular file (never through a symlink), at most MAX_METRICS_BYTES, strict JSON."""
+    """metrics.json of a run as a dict (an ``_error`` key says why it could not be read, or that there is none;
+    ``_invalid`` that the file is there but is not a metrics.json). Read only as a regular file (never through a
+    symlink), at most MAX_METRICS_BYTES, strict JSON, every key the report reads of its type
+    (:func:`tfservo.runner.runfiles.check_metrics`)."""
     path = Path(run_dir) / "metrics.json"
     if not (path.exists() or path.is_symlink()):
         return {"scenario": Path(run_dir).name, "_error": "no metrics.json (the run did not finish)"}
     try:
-        data = json.loads(read_regular(path, max_bytes=MAX_METRICS_BYTES), parse_constant=_reject_constant)
-        if not isinstance(data, dict):
-            raise ValueError("not a JSON object")
-    except (OSError, ValueError) as e:
-        return {"scenario": Path(run_dir).name, "_error": f"{path.name}: {e}"}
+        data = check_metrics(load_json(path, max_bytes=MAX_METRICS_BYTES), path)
+    except (OSError, ValueError) as e:  # FileError names the file and the field
+        why = str(e).removeprefix(f"{path}: ")
+        return {"scenario": Path(run_dir).name, "_error": f"{path.name}: {why}", "_invalid": True}
     data.setdefault("scenario", Path(run_dir).name)
     return data
 
 
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"not strict JSON ({name})")
+def _info(run_dir: Path) -> tuple[dict[str, Any] | None, str | None]:
+    """run.json (None where there is none or it is invalid) and why it is invalid (None when it is not)."""
+    try:
+        return runinfo.read(run_dir), None
+    except (OSError, ValueError) as e:
+        return None, f"{runinfo.FILE}: {str(e).removeprefix(f'{Path(run_dir) / runinfo.FILE}: ')}"
 
 
 def _figure_png(path: Path) -> bytes | None:
@@ -115,6 +123,7 @@ class RunRow:
     status: str  #: pass | fail | not evaluated | run failed | interrupted [(stage)] | no checks | no metrics
     counts: dict[str, int]  #: the checks by status (:data:`tfservo.runner.metrics.STATUSES`)
     files: dict[str, Path] = field(default_factory=dict)  #: LINKS label -> existing file
+    info_error: str | None = None  #: why run.json is invalid (then ``info`` is None)
 
     @property
     def scenario(self) -> str:
@@ -147,7 +156,7 @@ class RunRow:
 
 def _run_status(m: dict, counts: dict[str, int]) -> str:
     if "_error" in m:
-        return "no metrics"
+        return "invalid metrics" if m.get("_invalid") else "no metrics"
     if m.get("interrupted"):
         return f"interrupted ({m['stopped_in']})" if m.get("stopped_in") else "interrupted"
     if m.get("error"):
@@ -165,7 +174,8 @@ def run_row(run_dir: Path | str) -> RunRow:
     m = _load(d)
     counts = count_statuses(m.get("checks") or [])
     files = {label: d / name for label, name in LINKS if (d / name).is_file() and not (d / name).is_symlink()}
-    return RunRow(d, m, runinfo.read(d), _run_status(m, counts), counts, files)
+    info, info_error = _info(d)
+    return RunRow(d, m, info, _run_status(m, counts), counts, files, info_error)
 
 
 def summary(rows: list[RunRow]) -> dict[str, dict[str, int]]:
@@ -244,6 +254,8 @@ def _markdown(rows: list[RunRow], out: Path) -> str:
         lines += ["files: " + (", ".join(links) or MISSING), ""]
         if "_error" in r.metrics:
             lines.append(f"*{r.metrics['_error']}*")
+        if r.info_error:
+            lines.append(f"*{r.info_error}*")
         checks_ = r.metrics.get("checks") or []
         if checks_:
             lines += ["| check | value | bound | status |", "|---|---|---|---|"]
@@ -345,6 +357,7 @@ def _html(rows: list[RunRow], out: Path) -> str:
         else:
             img = f"<p><em>no figure.png in {e(str(r.run_dir))}</em></p>"
         err = f"<p><em>{e(r.metrics['_error'])}</em></p>" if "_error" in r.metrics else ""
+        err += f"<p><em>{e(r.info_error)}</em></p>" if r.info_error else ""
         if r.metrics.get("error"):
             err += f"<p><em>run failed: {e(str(r.metrics['error']))}</em></p>"
         checks_ = r.metrics.get("checks") or []

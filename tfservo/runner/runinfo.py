@@ -9,7 +9,6 @@ strings in order, e.g. ``["duration=10"]``), ``ci`` (the ``ci:`` block was appli
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import platform
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -52,10 +51,19 @@ def write(out_dir: Path | str, scn: Scenario, *, started_at: _dt.datetime | None
     return write_text_atomic(Path(out_dir) / FILE, strict_json(run_info(scn, started_at=started_at)))
 
 
+#: Largest run.json read [bytes] (a run writes ~1 kB; the description is part of it).
+MAX_BYTES = 4 << 20
+
+
 def read(run_dir: Path | str) -> dict[str, Any] | None:
-    """``run.json`` of a run directory, or None where it is missing or unreadable (runs older than it)."""
+    """``run.json`` of a run directory, or None where there is none (runs older than it). A run.json that is not
+    one (not a regular file, too large, not strict JSON, a key of the wrong type) is a
+    :class:`tfservo.runner.runfiles.FileError` naming the file and the field."""
+    from tfservo.runner.runfiles import check_run_info, load_json
+
+    path = Path(run_dir) / FILE
     try:
-        data = json.loads((Path(run_dir) / FILE).read_text())
-    except (OSError, ValueError):
+        data = load_json(path, max_bytes=MAX_BYTES)
+    except FileNotFoundError:
         return None
-    return data if isinstance(data, dict) else None
+    return check_run_info(data, path)

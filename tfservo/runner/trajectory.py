@@ -23,6 +23,24 @@ COLUMNS: tuple[str, ...] = (
 INDEX: dict[str, int] = {c: i for i, c in enumerate(COLUMNS)}
 _BLOCK = 256  # rows buffered per numpy copy
 CSV_FORMAT = "{:.9g}"  # 9 significant digits: float32-exact, within 1e-9 relative of the float64 values
+#: Largest trajectory.csv :meth:`Trajectory.read_csv` reads [bytes] (~320 bytes a step: a 2-hour run at 100 Hz).
+MAX_CSV_BYTES = 256 << 20
+
+
+def _bad_line(rows: Sequence[str], width: int) -> str:
+    """Where the first row that is not ``width`` numbers is (line and column, 1-based; the header is line 1)."""
+    for i, row in enumerate(rows):
+        if not row.strip():
+            continue
+        cells = row.split(",")
+        if len(cells) != width:
+            return f"line {i + 2}: {len(cells)} values, the header has {width}"
+        for j, c in enumerate(cells):
+            try:
+                float(c)
+            except ValueError:
+                return f"line {i + 2}, column {j + 1}: not a number"
+    return "not a table of numbers"
 
 
 def format_rows(rows: np.ndarray) -> str:
@@ -79,14 +97,40 @@ class Trajectory(Mapping[str, np.ndarray]):
         return cls.from_array(rows)
 
     @classmethod
-    def read_csv(cls, path: Path) -> Trajectory:
-        """Read a ``trajectory.csv`` written by :meth:`write_csv` (columns matched by name)."""
-        with Path(path).open(encoding="utf-8") as fh:
-            header = fh.readline().strip().split(",")
-            rest = fh.read()
-        # a run stopped before its first step writes the header alone
-        body = np.loadtxt(rest.splitlines(), delimiter=",", ndmin=2) if rest.strip() else np.empty((0, 0))
-        return cls.from_columns({h: body[:, j] if body.size else [] for j, h in enumerate(header)})
+    def read_csv(cls, path: Path, *, max_bytes: int = MAX_CSV_BYTES) -> Trajectory:
+        """Read a ``trajectory.csv`` written by :meth:`write_csv` (columns matched by name; missing ones are NaN).
+
+        The file is untrusted input (a run directory someone else made): read as a regular file of at most
+        ``max_bytes`` (:func:`tfservo.runner.outputs.read_regular`; OSError), and ValueError naming the file and
+        the line or column, never its content, for text that is not UTF-8, a header column that is not one of
+        :data:`COLUMNS` (or is named twice, or no ``t``), a row of another length or a value that is not a number.
+        """
+        from tfservo.runner.outputs import read_regular
+
+        raw = read_regular(Path(path), max_bytes=max_bytes)
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise ValueError(f"{path}: not UTF-8 text (byte offset {e.start})") from None
+        lines = text.splitlines()
+        header = lines[0].strip().split(",") if lines else []
+        for j, h in enumerate(header):
+            if h not in INDEX:
+                raise ValueError(f"{path}: line 1, column {j + 1}: not a trajectory column")
+            if h in header[:j]:
+                raise ValueError(f"{path}: line 1, column {j + 1}: a column named twice")
+        if "t" not in header:
+            raise ValueError(f"{path}: line 1: no t column (not a trajectory.csv)")
+        rest = lines[1:]
+        body = np.empty((0, len(header)))
+        if any(r.strip() for r in rest):  # a run stopped before its first step writes the header alone
+            try:
+                body = np.loadtxt(rest, delimiter=",", ndmin=2, comments=None, dtype=float)
+            except ValueError:
+                raise ValueError(f"{path}: {_bad_line(rest, len(header))}") from None
+            if body.shape[1] != len(header):
+                raise ValueError(f"{path}: rows of {body.shape[1]} values, the header has {len(header)}")
+        return cls.from_columns({h: body[:, j] for j, h in enumerate(header)})
 
     def append(self, row: Sequence[float]) -> None:
         """Append one step (values in COLUMNS order). Rows are buffered and copied into the array in blocks of
