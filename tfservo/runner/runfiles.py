@@ -68,16 +68,25 @@ def load_json(path: Path, *, max_bytes: int, max_depth: int = MAX_DEPTH) -> Any:
     if not text.strip():
         raise FileError(f"{path}: empty (a JSON object expected)")
     try:
-        data = json.loads(text, parse_constant=_reject_constant)
+        return loads(text, max_depth=max_depth)
+    except ValueError as e:
+        raise FileError(f"{path}: {e}") from None
+
+
+def loads(text: str, *, max_depth: int = MAX_DEPTH, strict: bool = True) -> Any:
+    """``json.loads`` of untrusted text: ValueError with a short reason (never the text) for text that is not
+    JSON, nests deeper than ``max_depth``, or (``strict``) holds a NaN or Infinity literal."""
+    try:
+        data = json.loads(text, parse_constant=_reject_constant) if strict else json.loads(text)
     except json.JSONDecodeError as e:
-        raise FileError(f"{path}: not JSON (line {e.lineno} column {e.colno}: {e.msg})") from None
+        raise ValueError(f"not JSON (line {e.lineno} column {e.colno}: {e.msg})") from None
     except RecursionError:
-        raise FileError(f"{path}: nested deeper than {max_depth} levels") from None
+        raise ValueError(f"nested deeper than {max_depth} levels") from None
     except ValueError as e:  # the literal rejected above, an integer of more than 4300 digits
         why = str(e).split(":")[0].split(";")[0]
-        raise FileError(f"{path}: not strict JSON ({why})") from None
+        raise ValueError(f"not strict JSON ({why})") from None
     if depth(data) > max_depth:
-        raise FileError(f"{path}: nested deeper than {max_depth} levels")
+        raise ValueError(f"nested deeper than {max_depth} levels")
     return data
 
 

@@ -217,28 +217,87 @@ def _ray(
             ray.shutdown()
 
 
-def _read_parts(parts: Path, log: Callable[[str], None]) -> dict[str, dict[str, Any]]:
-    """run_id -> part row of every finished run in ``parts`` (first file in name order wins)."""
+#: Largest part file read on a resume [bytes] (a task's rows: a few kB a run).
+MAX_PART_BYTES = 256 << 20
+#: The suffix a part file that is not one is renamed to (set aside: kept for a look, no longer read).
+BAD_PART_SUFFIX = ".bad"
+
+
+def _part_row_problem(row: dict[str, Any]) -> str | None:
+    """Why a part row cannot be a finished run's row (None: it can): the values
+    :func:`~tfservo.apps.sweep.table.build_table` reads."""
+    from tfservo.runner.runfiles import loads
+
+    rid = row["run_id"]
+    if not (isinstance(rid, str) and len(rid) == 16 and all(c in "0123456789abcdef" for c in rid)):
+        return "run_id: not a run id"
+    if any(row[k] is None for k in ("run_index", "seed", "repetition", "params_json", "wall_s", "batched")):
+        return "a null where a value is required"
+    if row["metrics_json"] is not None:
+        try:
+            m = loads(row["metrics_json"], strict=False)  # NaN literals: a part keeps non-finite metrics
+        except ValueError as e:
+            return f"metrics_json: {e}"
+        if not isinstance(m, dict):
+            return "metrics_json: not a JSON object"
+        checks = m.get("checks")
+        if checks is not None and not (isinstance(checks, list) and all(isinstance(c, dict) for c in checks)):
+            return "metrics_json: checks: not a list of objects"
+    return None
+
+
+def _read_part(p: Path) -> list[dict[str, Any]]:
+    """The rows of part file ``p``; ValueError (a short reason, never the content) when it is not one."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
+    from tfservo.runner.outputs import read_regular
+
+    try:
+        raw = read_regular(p, max_bytes=MAX_PART_BYTES)
+    except OSError as e:
+        raise ValueError(f"cannot be read ({e.strerror or type(e).__name__})") from None
+    try:
+        table = pq.read_table(pa.BufferReader(raw))
+    except Exception as e:  # a part is renamed into place whole; anything else is not ours
+        raise ValueError(f"not a parquet file ({type(e).__name__})") from None
+    if not table.schema.equals(_part_schema()):
+        raise ValueError("not the columns and types of a part file")
+    rows = table.to_pylist()
+    for i, row in enumerate(rows):
+        why = _part_row_problem(row)
+        if why is not None:
+            raise ValueError(f"row {i + 1}: {why}")
+    return rows
+
+
+def _read_parts(parts: Path, log: Callable[[str], None]) -> dict[str, dict[str, Any]]:
+    """run_id -> part row of every finished run in ``parts`` (first file in name order wins). A file that is not a
+    part (unreadable, not parquet, other columns, a row off the schema) is named in a warning and set aside as
+    ``NAME.parquet.bad``: its runs count as not done, so they (and only they) run again."""
     rows: dict[str, dict[str, Any]] = {}
     for p in sorted(parts.glob("*.parquet")):
         try:
-            table = pq.read_table(p)
-        except Exception as e:  # a part is renamed into place whole; anything else is not ours
-            log(f"warning: {p.name} unreadable ({_first_line(e)}), ignored")
+            part = _read_part(p)
+        except ValueError as e:
+            aside = p.with_name(p.name + BAD_PART_SUFFIX)
+            try:
+                os.replace(p, aside)  # a planted symlink is moved, not followed
+                moved = f"set aside as {aside.name}"
+            except OSError as err:
+                moved = f"left in place ({err.strerror or type(err).__name__})"
+            log(f"warning: parts/{p.name}: not a part file ({e}); {moved}; its runs will run again")
             continue
-        for row in table.to_pylist():
+        for row in part:
             rows.setdefault(row["run_id"], row)
     return rows
 
 
-def _write_part(parts: Path, task_id: str, rows: list[dict[str, Any]]) -> None:
-    """``parts/<task_id>.parquet``: a finished task's rows (:func:`_row`), written whole and renamed into place."""
+def _part_schema() -> Any:
+    """The Arrow schema of a part file (:func:`_row`'s keys)."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    schema = pa.schema(
+    return pa.schema(
         [
             ("run_id", pa.string()),
             ("run_index", pa.int64()),
@@ -251,6 +310,14 @@ def _write_part(parts: Path, task_id: str, rows: list[dict[str, Any]]) -> None:
             ("batched", pa.bool_()),
         ]
     )
+
+
+def _write_part(parts: Path, task_id: str, rows: list[dict[str, Any]]) -> None:
+    """``parts/<task_id>.parquet``: a finished task's rows (:func:`_row`), written whole and renamed into place."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    schema = _part_schema()
     tmp = parts / f".{task_id}.parquet.tmp"  # not *.parquet: the part reader never takes it for a finished part
     tmp.unlink(missing_ok=True)  # a leftover (or planted) file or link is removed, not written through
     pq.write_table(pa.Table.from_pylist(rows, schema=schema), tmp, compression="zstd")
