@@ -103,10 +103,13 @@ def _read_run(run_dir: Path) -> tuple[dict[str, Any], Trajectory]:
             raise RunDirError(f"{run_dir}: no {p.name} (not a run directory)")
     try:
         m = check_metrics(load_json(mp, max_bytes=MAX_METRICS_BYTES), mp)
+    except (OSError, ValueError) as e:  # FileError names the file and the field
+        raise RunDirError(str(e) if isinstance(e, ValueError) else f"{mp}: cannot be read ({e.strerror})") from None
+    try:
         tr = Trajectory.read_csv(tp)
     except OSError as e:
-        raise RunDirError(f"{e.filename or run_dir}: cannot be read ({e.strerror or type(e).__name__})") from None
-    except ValueError as e:  # FileError and read_csv's errors name the file and the field or line
+        raise RunDirError(f"{tp}: cannot be read ({e.strerror or type(e).__name__})") from None
+    except ValueError as e:  # read_csv's errors name the file and the line or column
         raise RunDirError(str(e)) from None
     if len(tr) < 2:
         raise RunDirError(f"{tp}: fewer than 2 rows (the run did not get going)")

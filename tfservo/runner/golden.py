@@ -220,7 +220,8 @@ def _nth(i: int) -> str:
 def _keys(path: Path, where: str, m: dict[str, Any], known: Sequence[str], required: Sequence[str]) -> None:
     for i, k in enumerate(m):
         if k not in known:
-            raise GoldenError(f"{path}: {where}{_nth(i)}: not one of {', '.join(known)}")
+            at = f"{where.rstrip('.')}, {_nth(i)}" if where else _nth(i)
+            raise GoldenError(f"{path}: {at}: not one of {', '.join(known)}")
     for k in required:
         if k not in m:
             raise GoldenError(f"{path}: {where}{k}: missing")
