@@ -493,9 +493,7 @@ def _row_change(**change):
     def f(p: Path) -> None:
         rows = _part_rows(p)
         rows[0] |= change
-        from tfservo.apps.sweep.execution import _part_schema
-
-        _write_rows(p, rows, _part_schema())
+        _write_rows(p, rows, pq.read_table(p).schema)  # the columns a sweep writes
 
     return f
 
