@@ -81,6 +81,7 @@ MODULES = (
     "tfservo.apps.figures",
     "tfservo.apps.report",
     "tfservo.runner.runinfo",
+    "tfservo.runner.runfiles",
     "tfservo.apps.suite",
     "tfservo.runner.outputs",
     "tfservo.runner.golden",

@@ -108,21 +108,21 @@ def _str(limit: int) -> Callable[[Any], bool]:
     return lambda v: isinstance(v, str) and len(v) <= limit
 
 
-NUMBER = _opt(is_number)
-NAME = _opt(_str(MAX_NAME))
-TEXT = _opt(_str(MAX_TEXT))
-BOOL = _opt(lambda v: isinstance(v, bool))
-SCALAR = _opt(lambda v: isinstance(v, bool) or is_number(v))
-INTEGER = _opt(lambda v: isinstance(v, int) and not isinstance(v, bool) and is_number(v))
-STATUS = _opt(lambda v: v in ("pass", "fail", "not_evaluated"))
+_NUMBER = _opt(is_number)
+_NAME = _opt(_str(MAX_NAME))
+_TEXT = _opt(_str(MAX_TEXT))
+_BOOL = _opt(lambda v: isinstance(v, bool))
+_SCALAR = _opt(lambda v: isinstance(v, bool) or is_number(v))
+_INTEGER = _opt(lambda v: isinstance(v, int) and not isinstance(v, bool) and is_number(v))
+_STATUS = _opt(lambda v: v in ("pass", "fail", "not_evaluated"))
 _WHAT = {
-    NUMBER: "a finite number or null",
-    NAME: f"a string of at most {MAX_NAME} characters or null",
-    TEXT: f"a string of at most {MAX_TEXT} characters or null",
-    BOOL: "true, false or null",
-    SCALAR: "a finite number, true, false or null",
-    INTEGER: "an integer or null",
-    STATUS: "pass, fail, not_evaluated or null",
+    _NUMBER: "a finite number or null",
+    _NAME: f"a string of at most {MAX_NAME} characters or null",
+    _TEXT: f"a string of at most {MAX_TEXT} characters or null",
+    _BOOL: "true, false or null",
+    _SCALAR: "a finite number, true, false or null",
+    _INTEGER: "an integer or null",
+    _STATUS: "pass, fail, not_evaluated or null",
 }
 
 
@@ -134,35 +134,35 @@ def _check_keys(path: Path, where: str, data: Mapping[str, Any], schema: Mapping
 
 def _max_norm_g_after(v: Any) -> bool:
     if isinstance(v, dict):
-        return set(v) == {"t", "value"} and is_number(v["t"]) and NUMBER(v["value"])
-    return NUMBER(v)
+        return set(v) == {"t", "value"} and is_number(v["t"]) and _NUMBER(v["value"])
+    return _NUMBER(v)
 
 
 #: metrics.json: the keys a reader of a run directory uses, and their types (other keys are not read).
 METRICS_SCHEMA: dict[str, Callable[[Any], bool]] = {
-    "scenario": NAME,
-    "backend": NAME,
-    "sim_s": NUMBER,
-    "wall_s": NUMBER,
-    "final_norm_zhat": NUMBER,
-    "final_norm_g": NUMBER,
-    "gamma1_observed": NUMBER,
-    "eps_f": NUMBER,
-    "at_rest": BOOL,
-    "interrupted": BOOL,
-    "stopped_in": NAME,
-    "error": TEXT,
+    "scenario": _NAME,
+    "backend": _NAME,
+    "sim_s": _NUMBER,
+    "wall_s": _NUMBER,
+    "final_norm_zhat": _NUMBER,
+    "final_norm_g": _NUMBER,
+    "gamma1_observed": _NUMBER,
+    "eps_f": _NUMBER,
+    "at_rest": _BOOL,
+    "interrupted": _BOOL,
+    "stopped_in": _NAME,
+    "error": _TEXT,
 }
 #: One entry of metrics.json's ``checks``.
 CHECK_SCHEMA: dict[str, Callable[[Any], bool]] = {
-    "name": NAME,
-    "value": SCALAR,
-    "bound": SCALAR,
-    "bound_expr": TEXT,
-    "op": NAME,
-    "status": STATUS,
-    "passed": BOOL,
-    "reason": TEXT,
+    "name": _NAME,
+    "value": _SCALAR,
+    "bound": _SCALAR,
+    "bound_expr": _TEXT,
+    "op": _NAME,
+    "status": _STATUS,
+    "passed": _BOOL,
+    "reason": _TEXT,
 }
 #: Most checks a metrics.json may list.
 MAX_CHECKS = 10_000
@@ -190,16 +190,16 @@ def check_metrics(data: Any, path: Path) -> dict[str, Any]:
 
 #: run.json (:mod:`tfservo.runner.runinfo`): each key and its type (other keys are not read).
 RUN_INFO_SCHEMA: dict[str, Callable[[Any], bool]] = {
-    "scenario": NAME,
-    "description": TEXT,
-    "source": TEXT,
-    "ci": BOOL,
-    "backend": NAME,
-    "duration_s": NUMBER,
-    "seed": INTEGER,
-    "tfservo_version": NAME,
-    "started_at": NAME,
-    "python": NAME,
+    "scenario": _NAME,
+    "description": _TEXT,
+    "source": _TEXT,
+    "ci": _BOOL,
+    "backend": _NAME,
+    "duration_s": _NUMBER,
+    "seed": _INTEGER,
+    "tfservo_version": _NAME,
+    "started_at": _NAME,
+    "python": _NAME,
 }
 #: Most ``--set`` overrides a run.json may list.
 MAX_OVERRIDES = 1000
