@@ -108,7 +108,9 @@ def json_mutants(draw, valid: dict) -> bytes:
         elif op == "delete":
             del c[k]
         elif op == "unknown" and isinstance(c, dict):
-            c[draw(st.sampled_from(["SECRET", "zz", "_error", "segment[0,1].max_norm_g"]))] = draw(VALUES)
+            c[draw(st.sampled_from(["SECRET", "zz", "_error", "segment[0,1].max_norm_g"]))] = copy.deepcopy(
+                draw(VALUES)
+            )
         elif op == "deep":
             v = c[k]
             for _ in range(draw(st.sampled_from([3, 7, 40, 200]))):
