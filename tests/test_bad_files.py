@@ -187,6 +187,22 @@ def test_a_golden_path_that_is_not_a_regular_file(stored, result, tmp_path, kind
     assert out.status == "invalid" and out.error.startswith(f"{gfile}: not a golden file: cannot be read"), out
 
 
+def test_a_missing_golden_file_is_missing_whatever_error_class_the_reader_raises(stored, result, tmp_path, monkeypatch):
+    """No golden file is ``missing`` (a new scenario), not ``invalid``, also when the reader reports the absent file
+    as its own OSError subclass (errno ENOENT), as a hardened reader may."""
+    from tfservo.runner import runfiles
+
+    class ReaderError(OSError):
+        pass
+
+    def reader(path, *, max_bytes):
+        raise ReaderError(2, "cannot read (No such file or directory)", str(path))
+
+    path = tiny(tmp_path)
+    monkeypatch.setattr(runfiles, "read_regular", reader)
+    assert golden.for_suite(path, NAME, ci=True, overrides=(), result=result).status == "missing"
+
+
 def _two_scenarios(root: Path) -> tuple[Path, Path]:
     """``root/sc`` with two tiny scenarios and their golden files; the second's golden file is then corrupted."""
     sc = root / "sc"

@@ -11,6 +11,7 @@ the file's content (a key the schema does not know is named by its position, not
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 from collections.abc import Callable, Mapping
@@ -57,9 +58,9 @@ def load_json(path: Path, *, max_bytes: int, max_depth: int = MAX_DEPTH) -> Any:
     path = Path(path)
     try:
         raw = read_regular(path, max_bytes=max_bytes)
-    except FileNotFoundError:
-        raise
     except OSError as e:
+        if e.errno == errno.ENOENT:  # by errno: a reader may raise its own OSError subclass for a missing file
+            raise FileNotFoundError(errno.ENOENT, "no such file", str(path)) from None
         raise FileError(f"{path}: cannot be read ({e.strerror or type(e).__name__})") from None
     try:
         text = raw.decode("utf-8")
