@@ -357,7 +357,7 @@ def test_report_row_of_a_tampered_metrics_json(tmp_path, capsys, case):
         rc = cli.main(["report", str(d), "--out", str(tmp_path / page)])
         err = capsys.readouterr().err
         assert rc == 0 and "Traceback" not in err and not err, err
-        text = html.unescape((tmp_path / page).read_text())
+        text = html.unescape((tmp_path / page).read_text()).replace("\\", "")  # HTML or Markdown escapes
         assert "invalid metrics" in text and needle.split(":")[0] in text and "SECRET" not in text
 
 
