@@ -29,6 +29,7 @@ from .parts.calibration import Calibration, EstimationError, calibrate
 from .parts.camera import ProjectionCamera, RenderedCamera
 from .parts.control import PanTracker, Saturation, TFController
 from .parts.estimators import ModelBasedEstimator, ModelFreeEstimator, TrueEstimator
+from .parts.lanes import PartOutputError
 from .parts.motion import STILL, FunctionMotion, SegmentsMotion, csv_motion, expression_motion
 from .runner.build import BuildContext, BuildError, build
 from .runner.observers import BaseObserver, MetricsObserver
@@ -63,6 +64,7 @@ __all__ = [
     "OracleEstimator",
     "PanControl",
     "PanTracker",
+    "PartOutputError",
     "ProgressBar",
     "ProjectionCamera",
     "RenderedCamera",

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from pathlib import Path
 
-from tfservo.apps.observers import ProgressBar, RerunRecorder
+from tfservo.apps.observers import ProgressBar, RerunRecorder, TrajectoryWriter
 from tfservo.apps.rundir import RunWriter
 from tfservo.parts.camera import RenderedCamera
+from tfservo.parts.lanes import PartOutputError
 from tfservo.runner.build import build
 from tfservo.runner.metrics import stopped_metrics
 from tfservo.runner.outputs import Interrupted, StopSignals
@@ -20,8 +22,28 @@ from tfservo.runner.trajectory import Trajectory
 
 def load_scenario(path: Path | str, overrides: Iterable[str] = (), *, ci: bool = False) -> Scenario:
     """A scenario from a YAML file; ``overrides`` are ``"section.key=value"`` strings (as ``--set``), ``ci``
-    applies the file's ``ci:`` block. Raises :class:`tfservo.ScenarioError` (one line naming the field)."""
-    return load(Path(path), overrides=list(overrides), ci=ci)
+    applies the file's ``ci:`` block. Raises :class:`tfservo.ScenarioError` (one line naming the field), TypeError
+    when ``path`` is not a path or ``overrides`` not a list of strings (a single string is refused, not split into
+    its characters)."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"load_scenario(): path must be a str or os.PathLike (a YAML file), got {_a(path)}")
+    if isinstance(overrides, (str, bytes)):
+        raise TypeError(
+            f"overrides must be a list of 'section.key=value' strings, got {_a(overrides)} (write [{overrides!r}])"
+        )
+    items = list(overrides)
+    bad = next((o for o in items if not isinstance(o, str)), items)
+    if bad is not items:
+        raise TypeError(f"overrides must be a list of 'section.key=value' strings, one of them is {_a(bad)}")
+    return load(Path(path), overrides=items, ci=ci)
+
+
+def _a(value: object) -> str:
+    """What was given, for a TypeError: ``a str``, ``None``, ``a Scenario``."""
+    if value is None:
+        return "None"
+    name = type(value).__name__
+    return f"{'an' if name[:1].lower() in 'aeiou' else 'a'} {name}"
 
 
 #: Rows of the in-memory trajectory a :func:`run_scenario` keeps at most (every step up to this, evenly spaced
@@ -56,7 +78,8 @@ def run_scenario(
     (and metrics.json's ``output_errors``) and the others are still written. Build errors raise
     :class:`tfservo.BuildError` before the loop starts. ``trajectory_max_rows`` bounds ``Result.trajectory``
     (None: every step). When nothing records the run and no ``observers`` are given, a rendered camera reads
-    back only the pixels its detector needs (``RenderedCamera.keep_images``).
+    back only the pixels its detector needs (``RenderedCamera.keep_images``). A part whose first output the loop
+    refuses raises :class:`tfservo.PartOutputError` (no metrics.json, no trajectory.csv).
     """
     with ExitStack() as stack:
         stop = StopSignals.current() or stack.enter_context(StopSignals())
@@ -80,7 +103,13 @@ def run_scenario(
         recording = (writer is not None and writer.records) or spawn or connect
         if not (recording or extra) and isinstance(sim.camera, RenderedCamera):
             sim.camera.keep_images = False  # nothing looks at the images: read back only what detection needs
-        result = sim.run(observers=obs, should_stop=lambda: stop.name)
+        try:
+            result = sim.run(observers=obs, should_stop=lambda: stop.name)
+        except PartOutputError:  # refused at its first output: no metrics, no trajectory.csv
+            for o in obs:
+                if isinstance(o, TrajectoryWriter):
+                    o.abort()
+            raise
         if writer is not None:
             writer.finish(result, metrics=False)
         if stop.requested and not result.interrupted:  # the signal came after the loop: the outputs are whole

@@ -187,6 +187,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from tfservo.apps.api import load_scenario, run_scenario
+    from tfservo.parts.lanes import PartOutputError
     from tfservo.runner.build import BuildError
     from tfservo.runner.outputs import OutputError
     from tfservo.runner.scenario import ScenarioError
@@ -210,6 +211,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except (BuildError, OutputError) as e:  # a bad value found while building; an unusable or busy --out
         _err(str(e))
         return EXIT_INPUT
+    except PartOutputError as e:  # a part's first output refused (shape, type, not finite): no metrics.json
+        _err(f"run failed: {e} (no metrics; partial outputs in {out}/)")
+        return EXIT_RUN
     m = res.metrics
     if m.get("viewer_error"):
         print(f"  warning: {m['viewer_error']}; {out}/recording.rrd has the whole run")

@@ -120,6 +120,14 @@ class TrajectoryWriter(BaseObserver):
             self._write(lambda: format_rows(rows))
         self._rows.clear()
 
+    def abort(self) -> None:
+        """Drop the temporary file: the run raised instead of ending (a part's first output refused), no
+        ``trajectory.csv`` is left."""
+        f, self._file = self._file, None
+        self._rows.clear()
+        if f is not None:
+            f.discard()
+
     def on_finish(self, result: Result) -> None:
         """Write the rest, close, rename onto ``path``; raise the write error if the file could not be written."""
         self._flush()

@@ -107,6 +107,11 @@ def build(
     in that order of use). A given ``world`` is reset to the scenario's initial state. Raises :class:`BuildError`
     when a part cannot be built.
     """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(
+            f"build() takes a tfservo.Scenario, got {_a(scenario)}: make one with tfservo.load_scenario(path) "
+            "(a YAML file) or tfservo.runner.scenario.from_dict(mapping)"
+        )
     t0 = time.perf_counter()
     scn = scenario
     ctx = BuildContext(scn, rng if rng is not None else np.random.default_rng(scn.seed), geometry(scn), intrinsics(scn))
@@ -117,6 +122,15 @@ def build(
         raise
     except (ValueError, RuntimeError) as e:  # e.g. not transverse, calibration failed, no GL
         raise BuildError(str(e).splitlines()[0] if str(e) else type(e).__name__) from e
+
+
+def _a(value: object) -> str:
+    """What was given, for a TypeError: ``a str ('x.yaml')``, ``None``, ``a dict``."""
+    if value is None:
+        return "None"
+    shown = f" ({value!r})" if isinstance(value, (str, bytes)) and len(value) <= 80 else ""
+    name = type(value).__name__
+    return f"{'an' if name[:1].lower() in 'aeiou' else 'a'} {name}{shown}"
 
 
 def _build(
@@ -136,6 +150,14 @@ def _build(
     ctx.world = world if world is not None else REGISTRY.create("world", scn.backend, ctx)
     ctx.world.motion = ctx.motion
     sensor_kind = scn.camera.sensor or ("rendered" if scn.backend == "mujoco" else "projection")
+    given = "given to build()"
+    origins = {  # where each part came from: named when its first output is refused (parts.lanes.PartOutputError)
+        "world": given if world is not None else f"backend: {scn.backend}",
+        "camera": given if camera is not None else f"camera.sensor: {sensor_kind}",
+        "estimator": given if estimator is not None else f"estimator.kind: {scn.estimator.kind}",
+        "controller": given if controller is not None else f"controller.kind: {scn.controller.kind}",
+        "pan": given if pan is not None else "camera.pan",
+    }
     ctx.camera = camera if camera is not None else REGISTRY.create("camera", sensor_kind, ctx)
     xi_star = scn.camera.pan.xi_star
     ctx.world.reset(np.zeros(3), np.zeros(3), xi_star)  # at the reference, for a calibration
@@ -193,6 +215,7 @@ def _build(
         on_lost=faults.lost_policy(f, ctx.intrinsics, pan_tracks=cam.pan.mode == "track"),
         metrics_observer=MetricsObserver(scn),
         scenario=scn,
+        part_origins=origins,
     )
 
 

@@ -44,8 +44,8 @@ _METRICS_BLOCK = 4096
 _METRICS_BLOCK_HELD = 1024
 
 
-def _scalar_estimator(est: Any) -> lanes.ScalarEstimator:
-    return lanes.ScalarEstimator(est, EstimationError)
+def _scalar_estimator(est: Any, origin: str = "") -> lanes.ScalarEstimator:
+    return lanes.ScalarEstimator(est, EstimationError, origin)
 
 
 def _overrides(obs: object, hook: str) -> bool:
@@ -201,6 +201,9 @@ class Simulation:
     trajectory_max_rows: int | None = None
     metrics_observer: RunMetrics | None = None  #: makes ``Result.metrics`` (None: only the run's state)
     scenario: Scenario | None = None  #: what the run was built from: a label for the Result, never read here
+    #: where each part came from, role -> ``"estimator.kind: lagged"`` or ``"given to build()"`` (the builder's):
+    #: named when a part's first output is refused (:class:`tfservo.parts.lanes.PartOutputError`)
+    part_origins: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.n_steps = int(round(self.duration / self.dt))
@@ -270,20 +273,22 @@ class Simulation:
     def _make_loop(self) -> Loop:
         """The loop over this run's parts, on one lane (:mod:`tfservo.parts.lanes`)."""
         hook = self.part_hook or (lambda role, part: part)
+        at = self.part_origins.get
         est: Any = self.estimator
         oracle = isinstance(est, OracleEstimator)  # a runtime protocol check: once, not per step
         if not oracle:
-            est = lanes.scalar_lanes(est, "lane_estimate", "estimate", _scalar_estimator)
+            est = lanes.scalar_lanes(est, "lane_estimate", "estimate", _scalar_estimator, at("estimator", ""))
         lost = self.on_lost
+        ctl = lanes.scalar_lanes(self.controller, "lane_step", "step", lanes.ScalarController, at("controller", ""))
         return Loop(
             world=self.world,
-            world_lanes=hook("world", lanes.world_lanes(self.world)),
-            camera=hook("camera", lanes.scalar_lanes(self.camera, "lane_frame", "measure", lanes.ScalarCamera)),
+            world_lanes=hook("world", lanes.world_lanes(self.world, at("world", ""))),
+            camera=hook(
+                "camera", lanes.scalar_lanes(self.camera, "lane_frame", "measure", lanes.ScalarCamera, at("camera", ""))
+            ),
             estimator=hook("estimator", est),
-            controller=hook(
-                "controller", lanes.scalar_lanes(self.controller, "lane_step", "step", lanes.ScalarController)
-            ),  # noqa: E501
-            pan=hook("pan", lanes.scalar_lanes(self.pan, "lane_step", "step", lanes.ScalarPan)),
+            controller=hook("controller", ctl),
+            pan=hook("pan", lanes.scalar_lanes(self.pan, "lane_step", "step", lanes.ScalarPan, at("pan", ""))),
             motion=self.motion,
             dt=self.dt,
             n_steps=self.n_steps,
@@ -307,7 +312,10 @@ class Simulation:
 
     # ------------------------------------------------------------------------------------------------- loop
     def step(self) -> Step:
-        """Take one control step at t = i dt; raise :class:`RunFailed` when the run cannot go on."""
+        """Take one control step at t = i dt; raise :class:`RunFailed` when the run cannot go on, RuntimeError once
+        :meth:`finish` returned (its Result is final: no step changes it)."""
+        if self._result is not None:
+            raise RuntimeError("the simulation is finished (finish() returned its Result)")
         step = self._step(True)
         assert step is not None
         return step
@@ -446,6 +454,9 @@ class Simulation:
             self.event(self.t, "error", error)
         except KeyboardInterrupt:
             interrupted, error = True, "interrupted"
+        except lanes.PartOutputError:  # a part's first output refused: no Result, no metrics from it
+            self.world.close()
+            raise
         if interrupted:
             self.event(max(self.t - self.dt, 0.0), "warn", f"run {error}")
         return self.finish(error, interrupted)
