@@ -189,3 +189,27 @@ def test_tfservo_run_exits_3_with_the_message(lagged_kind, tmp_path, capsys):
     assert "run failed: estimator Lagged (estimator.kind: test_lagged) returned shape (7,), expected (3,)" in err
     assert "unexpected" not in err and not (out / "metrics.json").exists()  # nothing a CI job could read as success
     assert not (out / "trajectory.csv").exists() and not list(out.glob(".*tmp*"))
+
+
+def test_build_refuses_a_part_without_its_methods():
+    with pytest.raises(
+        TypeError, match=r"^build\(\): the estimator given \(a str \('mine'\)\) has no estimate\(\) or "
+    ):
+        _quiet(_fig4(), estimator="mine")
+    with pytest.raises(TypeError, match=r"^build\(\): the controller given \(an object\) has no step\(\) or lane_step"):
+        _quiet(_fig4(), controller=object())
+
+
+def test_a_registered_factory_returning_no_part_is_a_build_error(tmp_path, capsys):
+    """Found at build time: exit 2 (the scenario named the kind), naming the kind and the missing method."""
+    tfservo.register("controller", "test_nothing", lambda ctx: None)
+    try:
+        with pytest.raises(
+            tfservo.BuildError, match=r"^controller.kind: test_nothing: the factory returned None, which"
+        ):
+            _quiet(_fig4("controller.kind=test_nothing"))
+        args = ["run", str(FIG4), "--set", "controller.kind=test_nothing", "--out", str(tmp_path / "run")]
+        assert cli.main(args) == 2
+        assert "controller.kind: test_nothing: the factory returned None" in capsys.readouterr().err
+    finally:
+        tfservo.REGISTRY.unregister("controller", "test_nothing")

@@ -112,6 +112,7 @@ def build(
             f"build() takes a tfservo.Scenario, got {_a(scenario)}: make one with tfservo.load_scenario(path) "
             "(a YAML file) or tfservo.runner.scenario.from_dict(mapping)"
         )
+    _check_given(world=world, camera=camera, estimator=estimator, controller=controller, pan=pan, motion=motion)
     t0 = time.perf_counter()
     scn = scenario
     ctx = BuildContext(scn, rng if rng is not None else np.random.default_rng(scn.seed), geometry(scn), intrinsics(scn))
@@ -122,6 +123,42 @@ def build(
         raise
     except (ValueError, RuntimeError) as e:  # e.g. not transverse, calibration failed, no GL
         raise BuildError(str(e).splitlines()[0] if str(e) else type(e).__name__) from e
+
+
+#: The methods each part must have (any one of a tuple's names: its ordinary method or its lane method), checked
+#: when it is built or given: a part without them is refused before the run, naming what it lacks.
+REQUIRED: dict[str, tuple[str | tuple[str, ...], ...]] = {
+    "motion": ("c_r", "integrate", "cr_max", "segments"),
+    "world": ("reset", ("apply", "lane_advance"), ("advance", "lane_advance"), "xi", "g_om", "g_or", "g_ts"),
+    "camera": (("measure", "lane_frame"),),
+    "estimator": (("estimate", "lane_estimate", "estimate_true"),),
+    "controller": (("step", "lane_step"), "theory"),
+    "pan": (("step", "lane_step"),),
+}
+
+
+def _missing(role: str, part: object) -> str:
+    """The first required method ``part`` lacks, as ``"estimate()"`` (or ``"a or b()"``); empty when none."""
+    for names in REQUIRED[role]:
+        names = (names,) if isinstance(names, str) else names
+        if not any(callable(getattr(part, n, None)) for n in names):
+            return " or ".join(f"{n}()" for n in names)
+    return ""
+
+
+def _check_given(**parts: object) -> None:
+    """TypeError for a part given to :func:`build` without the methods its role needs."""
+    for role, part in parts.items():
+        if part is not None and (lacks := _missing(role, part)):
+            raise TypeError(f"build(): the {role} given ({_a(part)}) has no {lacks}")
+
+
+def _made(role: str, key: str, part: Any) -> Any:
+    """``part`` as the registry made it for ``key`` (``estimator.kind: lagged``), or a BuildError saying what it
+    lacks (exit 2: the scenario named it)."""
+    if lacks := _missing(role, part):
+        raise BuildError(f"{key}: the factory returned {_a(part)}, which has no {lacks}")
+    return part
 
 
 def _a(value: object) -> str:
@@ -146,9 +183,6 @@ def _build(
     scn = ctx.scenario
     spec = scn.target.motion
     params = getattr(spec, "params", {})
-    ctx.motion = motion if motion is not None else REGISTRY.create("motion", spec.kind, ctx, **params)
-    ctx.world = world if world is not None else REGISTRY.create("world", scn.backend, ctx)
-    ctx.world.motion = ctx.motion
     sensor_kind = scn.camera.sensor or ("rendered" if scn.backend == "mujoco" else "projection")
     given = "given to build()"
     origins = {  # where each part came from: named when its first output is refused (parts.lanes.PartOutputError)
@@ -157,14 +191,24 @@ def _build(
         "estimator": given if estimator is not None else f"estimator.kind: {scn.estimator.kind}",
         "controller": given if controller is not None else f"controller.kind: {scn.controller.kind}",
         "pan": given if pan is not None else "camera.pan",
+        "motion": given if motion is not None else f"target.motion.kind: {spec.kind}",
     }
-    ctx.camera = camera if camera is not None else REGISTRY.create("camera", sensor_kind, ctx)
+    if motion is None:
+        motion = _made("motion", origins["motion"], REGISTRY.create("motion", spec.kind, ctx, **params))
+    ctx.motion = motion
+    if world is None:
+        world = _made("world", origins["world"], REGISTRY.create("world", scn.backend, ctx))
+    ctx.world = world
+    ctx.world.motion = ctx.motion
+    if camera is None:
+        camera = _made("camera", origins["camera"], REGISTRY.create("camera", sensor_kind, ctx))
+    ctx.camera = camera
     xi_star = scn.camera.pan.xi_star
     ctx.world.reset(np.zeros(3), np.zeros(3), xi_star)  # at the reference, for a calibration
     if estimator is None:
         t_est = time.perf_counter()
         e = scn.estimator
-        estimator = REGISTRY.create("estimator", e.kind, ctx, **e.params)
+        estimator = _made("estimator", origins["estimator"], REGISTRY.create("estimator", e.kind, ctx, **e.params))
         cal = ctx.calibration
         if cal is not None:
             ctx.log(
@@ -174,7 +218,7 @@ def _build(
     cal = ctx.calibration if ctx.calibration is not None else getattr(estimator, "calibration", None)
     if controller is None:
         c = scn.controller
-        controller = REGISTRY.create("controller", c.kind, ctx, **c.params)
+        controller = _made("controller", origins["controller"], REGISTRY.create("controller", c.kind, ctx, **c.params))
     th = dict(controller.theory())
     k_s = 0.0
     if pan is None:
