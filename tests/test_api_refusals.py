@@ -213,3 +213,15 @@ def test_a_registered_factory_returning_no_part_is_a_build_error(tmp_path, capsy
         assert "controller.kind: test_nothing: the factory returned None" in capsys.readouterr().err
     finally:
         tfservo.REGISTRY.unregister("controller", "test_nothing")
+
+
+def test_step_after_a_failed_step_is_refused():
+    """A step that raised RunFailed is not taken again (its row was recorded once): finish() ends the run."""
+    sim = _quiet(_fig4(), estimator=Lagged(n=3, value=np.nan, bad_from=2))
+    sim.step(), sim.step()
+    with pytest.raises(tfservo.RunFailed, match="non-finite state"):
+        sim.step()
+    with pytest.raises(RuntimeError, match=r"^the run failed \(non-finite state at t = 0.067 s\): call finish\(\)"):
+        sim.step()
+    res = sim.finish("non-finite state")
+    assert len(res.trajectory) == 3 and res.error == "non-finite state"

@@ -220,6 +220,7 @@ class Simulation:
         self._started = False
         self._t_start = 0.0
         self._result: Result | None = None
+        self._failed: str | None = None  # why step() raised RunFailed: no further step (finish() ends the run)
         self.output_errors: list[str] = []  #: observers that failed to finish (their files), "Name: error"
 
     # ------------------------------------------------------------------------------------------------- state
@@ -312,11 +313,18 @@ class Simulation:
 
     # ------------------------------------------------------------------------------------------------- loop
     def step(self) -> Step:
-        """Take one control step at t = i dt; raise :class:`RunFailed` when the run cannot go on, RuntimeError once
-        :meth:`finish` returned (its Result is final: no step changes it)."""
+        """Take one control step at t = i dt; raise :class:`RunFailed` when the run cannot go on (then
+        RuntimeError: call :meth:`finish`), RuntimeError once :meth:`finish` returned (its Result is final: no step
+        changes it)."""
         if self._result is not None:
             raise RuntimeError("the simulation is finished (finish() returned its Result)")
-        step = self._step(True)
+        if self._failed is not None:
+            raise RuntimeError(f"the run failed ({self._failed}): call finish() for its Result")
+        try:
+            step = self._step(True)
+        except RunFailed as e:
+            self._failed = str(e)
+            raise
         assert step is not None
         return step
 
