@@ -120,8 +120,12 @@ class ProjectionCamera(_Camera):
             ]
         else:
             u_true = [cx - fx * (Y0 / X0), cx - fx * (Y1 / X1), cx - fx * (Y2 / X2)]
-        detected = kernels.marker_detected
-        ok = [detected(o, X0, Y0, *lim), detected(o, X1, Y1, *lim), detected(o, X2, Y2, *lim)]
+        detected, (f_, w_, h_, r_, a_, b_) = kernels.marker_detected, lim  # positional: no argument tuple per call
+        ok = [
+            detected(o, X0, Y0, f_, w_, h_, r_, a_, b_),
+            detected(o, X1, Y1, f_, w_, h_, r_, a_, b_),
+            detected(o, X2, Y2, f_, w_, h_, r_, a_, b_),
+        ]
         u = u_true
         if self.noise_px > 0:
             n = self._noise.normal(self.noise_px)

@@ -131,10 +131,11 @@ class Loop:
             frame = self._frame(t)
         s = self.s_held
         alive = self.alive
+        holds, stops = self.holds, self.stops
         hold = stop = run = False  # on_lost: hold, stop keep the last estimate where the target is lost
-        if self.holds:
+        if holds:
             hold = self.lost
-            stop = hold if self.stops else False
+            stop = hold if stops else False
             run = lanes.lnot(o, stop)
 
         # estimate: eq. (15) or (14), or the truth for an oracle
@@ -142,8 +143,8 @@ class Loop:
         if self.oracle:
             g_hat = lanes.select(o, hold, g_hat, g)
         else:
-            active = alive & lanes.lnot(o, hold) if self.holds else alive
-            if o.any(active):
+            active = alive & lanes.lnot(o, hold) if holds else alive
+            if active is True or o.any(active):
                 g_new, ok = self.estimator.lane_estimate(s, xi, active)
                 if ok is True and active is True:  # one run (or all) estimated: nothing to hold
                     g_hat = g_new
@@ -164,30 +165,32 @@ class Loop:
         if self.feedforward:
             c = self.motion.c_r(t)
             c_r = (float(c[0]), float(c[1]), float(c[2]))
-        v1, v2, z, alpha, sat = self.controller.lane_step(g_hat, c_r, dt, run if self.holds else True)
-        if self.stops and o.any(stop):
+        v1, v2, z, alpha, sat = self.controller.lane_step(g_hat, c_r, dt, run if holds else True)
+        if stops and o.any(stop):
             v1, v2 = o.where(stop, 0.0, v1), o.where(stop, 0.0, v2)
             z, alpha = lanes.select(o, stop, self.z_hat, z), o.where(stop, self.alpha, alpha)
             sat = sat & lanes.lnot(o, stop)
         self.z_hat, self.alpha = z, alpha
-        self.saturated_steps = self.saturated_steps + (alive & sat)
+        if sat is not False:  # adding False (nothing saturated) changes no count
+            self.saturated_steps = self.saturated_steps + (alive & sat)
         if self.event is not None and sat != self._saturated:
             self._saturation_event(t, sat)
 
         # pan: eq. (23); stop: the search toward the side the target was last seen
         v_xi = self.pan.lane_step(s, xi, v2)
-        if self.stops and o.any(stop):
+        if stops and o.any(stop):
             v_xi = o.where(stop, self.side * self.search_rate, v_xi)
         self._cmd = (v1, v2, v_xi)
 
-        est_error = kernels.norm(o, kernels.compose(o, g, kernels.inverse(o, g_hat)))
+        norm = kernels.norm
+        est_error = norm(o, kernels.compose(o, g, kernels.inverse(o, g_hat)))
         row = (
             t,
             *g,
             *g_hat,
             *z,
-            kernels.norm(o, g),
-            kernels.norm(o, z),
+            norm(o, g),
+            norm(o, z),
             alpha,
             xi,
             v1,
@@ -208,20 +211,30 @@ class Loop:
         if finite is not True and o.any(bad := lanes.lnot(o, finite)):
             self._fail(bad, f"non-finite state at t = {row[0]:.3f} s")
         if i < self.n_steps:
-            self.wl.lane_advance(*self._cmd, self.dt)
+            v1, v2, v_xi = self._cmd
+            self.wl.lane_advance(v1, v2, v_xi, self.dt)
 
     def _frame(self, t: float) -> lanes.Frame:
         o = self.o
         fr = self.camera.lane_frame(self.world)
-        ok0, ok1, ok2 = fr.valid
+        valid = fr.valid
+        ok0, ok1, ok2 = valid
         self.n_valid = n_valid = 0 + ok0 + ok1 + ok2  # a count (numpy adds bools as "or")
         if self.on_frame is not None:
             self.on_frame(t, fr)
         if self.stops:
-            self.side = last_side(o, fr.u, fr.valid, self.cx, self.side)
+            self.side = last_side(o, fr.u, valid, self.cx, self.side)
         all_ok = ok0 & ok1 & ok2
-        self.lost = lost = lanes.lnot(o, all_ok)
         s_new = fr.s
+        if all_ok is True and self.lowpass is None:  # one run, a whole frame: taken, nothing lost
+            self.lost = False
+            self.s_held = s_new
+            self.last_valid_t = t
+            self.has_s = True
+            if self._lost_since is not None and self.event is not None:  # found again
+                self._loss_events(t, all_ok, n_valid)
+            return fr
+        self.lost = lost = lanes.lnot(o, all_ok)
         if self.lowpass is not None:  # section VI's low-pass, on the whole frames only
             dt = o.where(self.has_s, t - self.last_valid_t, 0.0)
             self.s_held = self.lowpass.lanes(o, s_new, dt, all_ok, lanes.lnot(o, self.has_s), self.s_held)

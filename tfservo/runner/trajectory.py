@@ -9,6 +9,7 @@ function's state used at t); ``xi`` pan angle [rad]; ``v1`` [m/s], ``v2`` [rad/s
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
@@ -22,6 +23,8 @@ COLUMNS: tuple[str, ...] = (
 )  # fmt: skip
 INDEX: dict[str, int] = {c: i for i, c in enumerate(COLUMNS)}
 _BLOCK = 256  # rows buffered per numpy copy
+#: One row as native float64 bytes (the exact bits): a buffered row costs one pack, a block one numpy copy.
+_ROW = struct.Struct(f"{len(COLUMNS)}d")
 CSV_FORMAT = "{:.9g}"  # 9 significant digits: float32-exact, within 1e-9 relative of the float64 values
 
 
@@ -53,7 +56,7 @@ class Trajectory(Mapping[str, np.ndarray]):
         cap = max(int(capacity), 1) if max_rows is None else min(max(int(capacity), 1), max_rows)
         self._data = np.empty((cap, len(COLUMNS)))
         self._n = 0
-        self._pending: list[Sequence[float]] = []
+        self._pending: list[bytes] = []  # rows appended since the last flush, packed (:data:`_ROW`)
         self.max_rows = max_rows
         self.stride = 1  #: one row kept in this many appended (1 until max_rows is reached)
         self.appended = 0  #: rows appended in all (kept or not)
@@ -92,20 +95,29 @@ class Trajectory(Mapping[str, np.ndarray]):
         """Append one step (values in COLUMNS order). Rows are buffered and copied into the array in blocks of
         ``_BLOCK`` (one numpy conversion per block instead of one per row); every read flushes first."""
         i = self.appended
-        self.appended += 1
+        self.appended = i + 1
         if i % self.stride:
             return
-        self._pending.append(row)
-        if len(self._pending) >= _BLOCK:
+        try:
+            packed = _ROW.pack(*row)
+        except struct.error:  # not len(COLUMNS) numbers: numpy's conversion says why
+            a = np.asarray(row, dtype=float)
+            if a.shape != (len(COLUMNS),):
+                raise ValueError(f"a row has {len(COLUMNS)} values, got shape {a.shape}") from None
+            packed = a.tobytes()
+        pending = self._pending
+        pending.append(packed)
+        if len(pending) >= _BLOCK:
             self._flush()
 
     def _flush(self) -> None:
         k = len(self._pending)
         if not k:
             return
+        block = np.frombuffer(b"".join(self._pending), dtype=float).reshape(k, len(COLUMNS))
         limit = self.max_rows
         if limit is not None and self._n + k > limit:  # decimate: keep rows 0, 2, 4, ... of those held
-            rows = np.concatenate([self._data[: self._n], np.asarray(self._pending, dtype=float)])
+            rows = np.concatenate([self._data[: self._n], block])
             self._pending.clear()
             while len(rows) > limit:
                 # the rows held are the appended ones i = 0, s, 2s, ...; keep i = 0, 2s, 4s, ... (stride 2s)
@@ -121,7 +133,7 @@ class Trajectory(Mapping[str, np.ndarray]):
             grown = np.empty((cap if limit is None else min(cap, limit), len(COLUMNS)))
             grown[: self._n] = self._data[: self._n]
             self._data = grown
-        self._data[self._n : self._n + k] = self._pending
+        self._data[self._n : self._n + k] = block
         self._n += k
         self._pending.clear()
 
