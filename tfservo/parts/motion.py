@@ -20,6 +20,7 @@ exact for piecewise-constant motions, sampled (``CR_MAX_SAMPLES`` points, or the
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tfservo.core.inputs import InputFileError, read_regular, shown
 from tfservo.core.types import Segment, Vec3
 from tfservo.laws import expr, kernels
 
@@ -185,38 +187,79 @@ def expression_motion(
     return FunctionMotion(function, until, max_step_s, label)
 
 
-def read_csv(path: Path) -> np.ndarray:
-    """Rows (t, vx, vy, omega) of a c_r CSV file with that header; t [s] increasing from >= 0, values finite."""
+#: Rows a CSV motion file may have by default (the scenario's ``limits.max_csv_rows``): each control step of a held
+#: motion costs time in the number of rows, so 200,000 rows made a 3 s run take 27 s
+DEFAULT_MAX_CSV_ROWS = 20_000
+#: Bytes a CSV row may take on average: a file is refused unread above ``max_rows`` x this (plus the header's)
+CSV_BYTES_PER_ROW = 256
+
+
+def _csv_line(data: bytes, offset: int) -> int:
+    return data.count(b"\n", 0, offset) + 1
+
+
+def read_csv(path: Path, *, max_rows: int = DEFAULT_MAX_CSV_ROWS) -> np.ndarray:
+    """Rows (t, vx, vy, omega) of a c_r CSV file with that header; t [s] increasing from >= 0, values finite; at
+    most ``max_rows`` rows. Read as a regular file (:func:`tfservo.core.inputs.read_regular`: no FIFO, device or
+    symlink; at most ``max_rows`` x :data:`CSV_BYTES_PER_ROW` bytes). ValueError names the file and the line,
+    never its content."""
     path = Path(path)
+    hint = f"limits.max_csv_rows = {max_rows} allows {CSV_BYTES_PER_ROW} bytes a row; raise it for a larger file"
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read ({e.strerror})") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{path}: not UTF-8 text") from None
-    header = [h.strip() for h in rows[0]] if rows else []
-    if header != ["t", "vx", "vy", "omega"]:
-        raise ValueError(f"{path}: the header must be 't,vx,vy,omega', got {','.join(header)!r}")
+        raw = read_regular(path, max_bytes=(max_rows + 1) * CSV_BYTES_PER_ROW, limit_hint=hint)
+    except InputFileError as e:
+        raise ValueError(str(e)) from None
+    src = shown(path)
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        raise ValueError(f"{src}: line {_csv_line(raw, nul)}: a NUL byte (not a text file)")
     try:
-        data = np.array([[float(v) for v in r] for r in rows[1:] if r], dtype=float)
-    except ValueError:
-        raise ValueError(f"{path}: every value must be a number") from None
-    if data.ndim != 2 or data.shape[0] < 2 or data.shape[1] != 4:
-        raise ValueError(f"{path}: need at least two rows of 4 values")
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{src}: line {_csv_line(raw, e.start)}: not UTF-8 text") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = [h.strip() for h in next(reader, [])]
+        if header != ["t", "vx", "vy", "omega"]:
+            raise ValueError(f"{src}: line 1: the header must be 't,vx,vy,omega' ({len(header)} columns there)")
+        rows: list[list[float]] = []
+        for r in reader:
+            if not r:
+                continue
+            if len(rows) >= max_rows:
+                raise ValueError(
+                    f"{src}: more than {max_rows} rows, over limits.max_csv_rows = {max_rows} (raise it for a longer "
+                    "c_r(t); each row costs time at every step)"
+                )
+            if len(r) != 4:
+                raise ValueError(f"{src}: line {reader.line_num}: {len(r)} values, need 4 (t, vx, vy, omega)")
+            try:
+                rows.append([float(v) for v in r])
+            except ValueError:
+                raise ValueError(f"{src}: line {reader.line_num}: every value must be a number") from None
+    except csv.Error:
+        raise ValueError(f"{src}: line {reader.line_num}: not valid CSV") from None
+    data = np.array(rows, dtype=float).reshape(-1, 4)
+    if data.shape[0] < 2:
+        raise ValueError(f"{src}: need at least two rows of 4 values")
     if not np.all(np.isfinite(data)):
-        raise ValueError(f"{path}: non-finite value")
+        raise ValueError(f"{src}: non-finite value")
     if data[0, 0] < 0 or np.any(np.diff(data[:, 0]) <= 0):
-        raise ValueError(f"{path}: t must start at >= 0 and increase strictly")
+        raise ValueError(f"{src}: t must start at >= 0 and increase strictly")
     return data
 
 
 def csv_motion(
-    path: Path, *, interpolation: str = "hold", max_step_s: float = DEFAULT_MAX_STEP_S
+    path: Path,
+    *,
+    interpolation: str = "hold",
+    max_step_s: float = DEFAULT_MAX_STEP_S,
+    max_rows: int = DEFAULT_MAX_CSV_ROWS,
 ) -> SegmentsMotion | FunctionMotion:
-    """c_r from a CSV file (:func:`read_csv`). ``hold``: row i's c_r on [t_i, t_{i+1}) (exact integration);
-    ``linear``: interpolated between rows. c_r = 0 before the first row and from the last row's t on."""
-    data = read_csv(path)
+    """c_r from a CSV file (:func:`read_csv`, at most ``max_rows`` rows). ``hold``: row i's c_r on [t_i, t_{i+1})
+    (exact integration); ``linear``: interpolated between rows. c_r = 0 before the first row and from the last
+    row's t on."""
+    data = read_csv(path, max_rows=max_rows)
     t = data[:, 0]
     if interpolation == "hold":
         items: list[tuple[float, Sequence[float]]] = []

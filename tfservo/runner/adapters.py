@@ -53,7 +53,12 @@ def make_csv(ctx: BuildContext) -> SegmentsMotion | FunctionMotion:
     """``target.motion`` of kind ``csv``: c_r sampled in a file, held or interpolated."""
     spec = ctx.scenario.target.motion
     assert isinstance(spec, CsvSpec)
-    return csv_motion(Path(spec.file), interpolation=spec.interpolation, max_step_s=spec.max_step_s)
+    return csv_motion(
+        Path(spec.file),
+        interpolation=spec.interpolation,
+        max_step_s=spec.max_step_s,
+        max_rows=ctx.scenario.limits.max_csv_rows,
+    )
 
 
 # ------------------------------------------------------------------------------------------------------- worlds

@@ -32,8 +32,10 @@ from pydantic import (
     model_validator,
 )
 
+from tfservo.core.inputs import InputFileError, confine
 from tfservo.laws import expr
 from tfservo.parts.faults import Faults
+from tfservo.parts.motion import DEFAULT_MAX_CSV_ROWS
 from tfservo.parts.worlds.physics import MJCF_TIMESTEP_S, PhysicsParams
 from tfservo.runner import bounds, golden, yamlio
 from tfservo.runner.registry import REGISTRY
@@ -130,20 +132,14 @@ class ExpressionSpec(_Strict):
 
 
 class CsvSpec(_Strict):
-    """``kind: csv``: c_r sampled in a CSV file with header ``t,vx,vy,omega`` (path relative to the scenario file)."""
+    """``kind: csv``: c_r sampled in a CSV file with header ``t,vx,vy,omega`` (path relative to the scenario file,
+    inside its directory unless ``--allow-path`` allows another; read when the scenario is validated, within
+    ``limits.max_csv_rows``)."""
 
     kind: Literal["csv"]  #: the motion kind
     file: str  #: the CSV file, columns t [s], vx [m/s], vy [m/s], omega [rad/s]
     interpolation: Literal["hold", "linear"] = "hold"  #: ``hold``: a row's c_r until the next; ``linear``: lerp
     max_step_s: PosFloat = 0.005  #: sub-step of the midpoint integration (s), ``linear`` only
-
-    @field_validator("file")
-    @classmethod
-    def _readable(cls, v: str) -> str:
-        from tfservo.parts.motion import read_csv
-
-        read_csv(Path(v))  # ValueError names the problem
-        return v
 
 
 class CustomMotionSpec(_Strict):
@@ -392,6 +388,9 @@ class Limits(_Strict):
     #: largest shipped scenario (mujoco_fig5: 90 s at 640x480 and 30 Hz, ~840), ~1 h of software GL at 640x480,
     #: and 124 frames (~1 min) of a 4096x4096 camera with 16x MSAA and shadows
     max_render_megapixels: PosFloat = 100_000.0
+    #: rows of a ``kind: csv`` motion file (each costs time at every step of a held motion); the file is refused
+    #: unread above 256 bytes a row
+    max_csv_rows: Annotated[int, Field(ge=2)] = DEFAULT_MAX_CSV_ROWS
 
 
 class Recording(_Strict):
@@ -569,6 +568,18 @@ class Scenario(_Strict):
                 f" {lim.max_render_megapixels:g} (raise it to render more)"
             )
         check_expression_motion(self)
+        return self
+
+    @model_validator(mode="after")
+    def _csv_file(self) -> Scenario:
+        """A ``kind: csv`` motion's file, read within ``limits.max_csv_rows`` (ValueError names the file)."""
+        if isinstance(self.target.motion, CsvSpec):
+            from tfservo.parts.motion import read_csv
+
+            try:
+                read_csv(Path(self.target.motion.file), max_rows=self.limits.max_csv_rows)
+            except ValueError as e:
+                raise ValueError(f"target.motion.file: {e}") from None
         return self
 
     @model_validator(mode="after")
@@ -923,9 +934,12 @@ def from_dict(
     ci: bool = False,
     source: str = "scenario",
     base_dir: Path | None = None,
+    allow_paths: Sequence[Path | str] = (),
 ) -> Scenario:
     """Validate a scenario mapping: merge its ``ci:`` block (if ``ci``), apply ``--set`` overrides; files it names
-    (a csv motion) are relative to ``base_dir`` (default: the working directory). ScenarioError on bad input."""
+    (a csv motion) are relative to ``base_dir`` and must lie inside it or inside one of ``allow_paths`` (the
+    command line's ``--allow-path``); without ``base_dir`` (a mapping made in Python) they are relative to the
+    working directory, anywhere. ScenarioError on bad input."""
     data = copy.deepcopy(data)
     if ci and isinstance(data.get("ci"), dict):
         data = deep_merge({k: v for k, v in data.items() if k != "ci"}, data["ci"]) | {"ci": data["ci"]}
@@ -934,7 +948,10 @@ def from_dict(
         set_path(data, key, value)
     motion = data.get("target", {}).get("motion") if isinstance(data.get("target"), dict) else None
     if base_dir is not None and isinstance(motion, dict) and isinstance(motion.get("file"), str):
-        motion["file"] = str((Path(base_dir) / motion["file"]).resolve())
+        try:
+            motion["file"] = str(confine(motion["file"], base_dir, allow_paths, field="target.motion.file"))
+        except InputFileError as e:
+            raise ScenarioError(f"{source}: {e}") from None
     try:
         scn = Scenario.model_validate(data)
     except ValidationError as e:
@@ -947,12 +964,16 @@ def from_dict(
     return scn
 
 
-def load(path: Path | str, *, overrides: Sequence[str] = (), ci: bool = False) -> Scenario:
+def load(
+    path: Path | str, *, overrides: Sequence[str] = (), ci: bool = False, allow_paths: Sequence[Path | str] = ()
+) -> Scenario:
     """Read a scenario file, merge its ci block (if ``ci``), apply ``--set`` style overrides, validate. ``golden_*``
     names in its ``expect:`` bounds become the values stored for this form
     (:func:`tfservo.runner.golden.resolve_references`).
 
-    ``overrides`` are 'section.key=value' strings; ScenarioError (one line naming the field) on bad input.
+    ``overrides`` are 'section.key=value' strings; ScenarioError (one line naming the field) on bad input. The
+    file is read only as a regular file (not a symlink, FIFO or device); the files it names must lie in its
+    directory or in one of ``allow_paths``.
     """
     path = Path(path)
     raw = load_raw(path)
@@ -960,4 +981,4 @@ def load(path: Path | str, *, overrides: Sequence[str] = (), ci: bool = False) -
         data = golden.resolve_references(raw, path, "ci" if ci else "full")
     except ValueError as e:  # a golden file the expect: block names is unreadable: bad input, before the run
         raise ScenarioError(f"{path}: {e}") from None
-    return from_dict(data, overrides=overrides, ci=ci, source=str(path), base_dir=path.parent)
+    return from_dict(data, overrides=overrides, ci=ci, source=str(path), base_dir=path.parent, allow_paths=allow_paths)

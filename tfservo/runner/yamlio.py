@@ -18,6 +18,8 @@ from typing import Any
 
 import yaml
 
+from tfservo.core.inputs import InputFileError, read_regular
+
 _Loader: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when available
 
 
@@ -160,14 +162,12 @@ def loads(text: str | bytes, *, source: str = "input", limits: YamlLimits = DEFA
 
 
 def load_file(path: Path | str, *, limits: YamlLimits = DEFAULT_LIMITS) -> Any:
-    """The YAML document in the file at ``path`` (read at most ``max_bytes`` + 1 bytes, so a device or a pipe
-    cannot make it read forever); YamlInputError naming the file otherwise."""
+    """The YAML document in the file at ``path``, read as a regular file of at most ``max_bytes``
+    (:func:`tfservo.core.inputs.read_regular`: a FIFO, a device or a symlink is refused, never waited on);
+    YamlInputError naming the file otherwise."""
     path = Path(path)
     try:
-        with path.open("rb") as fh:
-            data = fh.read(limits.max_bytes + 1)
-    except OSError as e:
-        raise YamlInputError(f"{path}: cannot read ({e.strerror or type(e).__name__})") from None
-    if len(data) > limits.max_bytes:
-        raise YamlInputError(f"{path}: larger than {limits.max_bytes} bytes (limit of a YAML input)")
+        data = read_regular(path, max_bytes=limits.max_bytes, limit_hint="the limit of a YAML input")
+    except InputFileError as e:
+        raise YamlInputError(str(e)) from None
     return loads(data, source=str(path), limits=limits)
