@@ -20,9 +20,12 @@ from tfservo.runner.simulation import Observer, Result
 from tfservo.runner.trajectory import Trajectory
 
 
-def load_scenario(path: Path | str, overrides: Iterable[str] = (), *, ci: bool = False) -> Scenario:
+def load_scenario(
+    path: Path | str, overrides: Iterable[str] = (), *, ci: bool = False, allow_paths: Iterable[Path | str] = ()
+) -> Scenario:
     """A scenario from a YAML file; ``overrides`` are ``"section.key=value"`` strings (as ``--set``), ``ci``
-    applies the file's ``ci:`` block. Raises :class:`tfservo.ScenarioError` (one line naming the field), TypeError
+    applies the file's ``ci:`` block; the files it names lie in its folder or in ``allow_paths`` (as
+    ``--allow-path``). Raises :class:`tfservo.ScenarioError` (one line naming the field), TypeError
     when ``path`` is not a path or ``overrides`` not a list of strings (a single string is refused, not split into
     its characters)."""
     if not isinstance(path, (str, os.PathLike)):
@@ -35,7 +38,7 @@ def load_scenario(path: Path | str, overrides: Iterable[str] = (), *, ci: bool =
     bad = next((o for o in items if not isinstance(o, str)), items)
     if bad is not items:
         raise TypeError(f"overrides must be a list of 'section.key=value' strings, one of them is {_a(bad)}")
-    return load(Path(path), overrides=items, ci=ci)
+    return load(Path(path), overrides=items, ci=ci, allow_paths=list(allow_paths))
 
 
 def _a(value: object) -> str:

@@ -193,7 +193,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from tfservo.runner.scenario import ScenarioError
 
     try:
-        scn = load_scenario(Path(args.scenario), args.set or [], ci=args.ci)
+        scn = load_scenario(Path(args.scenario), args.set or [], ci=args.ci, allow_paths=args.allow_path or [])
         out = Path(args.out) if args.out else Path("runs") / scn.name
         check_out_dir(out)
         if args.connect:
@@ -270,6 +270,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         overrides=args.set or [],
         strict=args.strict,
         update_golden=args.update_golden,
+        allow_paths=args.allow_path or [],
     )
 
 
@@ -300,7 +301,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from tfservo.runner.scenario import ScenarioError
 
     try:
-        scn = load_scenario(Path(args.scenario), args.set or [], ci=args.ci)
+        scn = load_scenario(Path(args.scenario), args.set or [], ci=args.ci, allow_paths=args.allow_path or [])
     except ScenarioError as e:
         _err(str(e))
         return EXIT_INPUT
@@ -358,7 +359,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         if args.max_runs is not None and args.max_runs < 1:
             raise InputError(f"--max-runs {args.max_runs}: must be a positive number of runs")
-        sweep = load_sweep(Path(args.sweep), ci=args.ci)
+        sweep = load_sweep(Path(args.sweep), ci=args.ci, allow_paths=args.allow_path or [])
         out = Path(args.out) if args.out else Path("runs") / sweep.spec.name
         check_out_dir(out)
     except (SweepError, InputError) as e:
@@ -429,11 +430,18 @@ def build_parser() -> argparse.ArgumentParser:
     :mod:`tfservo.apps.bench`)."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", help="print the traceback of an error too")
+    allow = argparse.ArgumentParser(add_help=False)  # the input-file confinement (docs/threat_model.rst)
+    allow.add_argument(
+        "--allow-path",
+        action="append",
+        metavar="DIR",
+        help="a directory whose files a scenario or sweep may name besides its own (repeatable)",
+    )
     p = argparse.ArgumentParser(
         prog="tfservo", description=__doc__, parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = p.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", parents=[common], help="run one scenario file")
+    r = sub.add_parser("run", parents=[common, allow], help="run one scenario file")
     r.add_argument("scenario", help="the scenario file (YAML, schema in tfservo/runner/scenario.py, docs/guide.rst)")
     r.add_argument("--out", help="output directory (default runs/NAME)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
@@ -446,7 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spawn", action="store_true", help="stream to a newly spawned Rerun viewer")
     r.add_argument("--connect", metavar="URL", help="stream to a running Rerun viewer (gRPC URL)")
     r.set_defaults(func=cmd_run)
-    c = sub.add_parser("check", parents=[common], help="run every scenario found and check its expect: bounds")
+    c = sub.add_parser("check", parents=[common, allow], help="run every scenario found and check its expect: bounds")
     c.add_argument("paths", nargs="+", help="scenario files or directories of them")
     c.add_argument("--ci", action="store_true", help="run each scenario in its CI form (ci: block)")
     c.add_argument("--out", help="write each run's outputs under this directory")
@@ -460,7 +468,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.set_defaults(func=cmd_check)
     a = sub.add_parser(
-        "analyze", parents=[common], help="the theory known before a run: analysis.json and analysis.png"
+        "analyze", parents=[common, allow], help="the theory known before a run: analysis.json and analysis.png"
     )
     a.add_argument("scenario", help="the scenario file (YAML) to analyze")
     a.add_argument("--out", help="output directory (default runs/NAME/analysis)")
@@ -475,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.set_defaults(func=cmd_report)
     sw = sub.add_parser(
-        "sweep", parents=[common], help="run a scenario over a grid and random draws of its keys, into one table"
+        "sweep", parents=[common, allow], help="run a scenario over a grid and random draws of its keys, into one table"
     )
     sw.add_argument("sweep", help="the sweep file (YAML)")
     sw.add_argument("--out", help="output directory (default runs/NAME); a rerun resumes there")

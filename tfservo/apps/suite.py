@@ -132,13 +132,15 @@ def run_suite(
     strict: bool = False,
     log: Callable[[str], None] = print,
     update_golden: bool = False,
+    allow_paths: Sequence[Path | str] = (),
 ) -> int:
     """Validate then run every scenario of ``paths`` (files or directories), print a row each; the exit code
     (module docstring). ``out``: each run's outputs under ``out/<name>/`` and ``out/check.json``; ``strict``: a
-    check not evaluated fails its scenario; ``update_golden``: store each completed run as its golden entry."""
+    check not evaluated fails its scenario; ``update_golden``: store each completed run as its golden entry;
+    ``allow_paths``: directories whose files a scenario may name besides its own (``--allow-path``)."""
     with StopSignals() as own:
         stop = StopSignals.current() or own
-        return _run_suite(paths, ci, out, record, overrides, strict, log, stop, update_golden)
+        return _run_suite(paths, ci, out, record, overrides, strict, log, stop, update_golden, allow_paths)
 
 
 def _run_suite(
@@ -151,6 +153,7 @@ def _run_suite(
     log: Callable[[str], None],
     stop: StopSignals,
     update_golden: bool = False,
+    allow_paths: Sequence[Path | str] = (),
 ) -> int:
     files, missing = find_scenarios(paths)
     rows: list[Row] = [
@@ -160,7 +163,7 @@ def _run_suite(
     seen: dict[str, Path] = {}
     for f in files:  # validate everything before running anything
         try:
-            scn = scenario.load(f, overrides=list(overrides), ci=ci)
+            scn = scenario.load(f, overrides=list(overrides), ci=ci, allow_paths=allow_paths)
         except scenario.ScenarioError as e:
             rows.append(Row(name=f.name, file=str(f), status="error", error=str(e)))
             continue

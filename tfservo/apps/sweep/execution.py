@@ -64,6 +64,7 @@ def _payload(sweep: Sweep, task: Task) -> dict[str, Any]:
     return {
         "base": sweep.base,
         "base_dir": str(sweep.base_dir),
+        "allow_paths": list(sweep.allow_paths),
         "batched": task.batched,
         "runs": [
             {"run_id": r.run_id, "index": r.index, "params": r.params, "seed": r.seed, "repetition": r.repetition}
@@ -118,7 +119,7 @@ def run_task(payload: dict[str, Any]) -> list[dict[str, Any]]:
     runs = payload["runs"]
     scns = []
     for r in runs:
-        scn = resolve(payload["base"], Path(payload["base_dir"]), r["params"], r["seed"])
+        scn = resolve(payload["base"], Path(payload["base_dir"]), r["params"], r["seed"], payload["allow_paths"])
         if run_id(scn) != r["run_id"]:
             raise RuntimeError(f"run {r['run_id']}: the worker resolves another scenario (tfservo versions differ?)")
         scns.append(scn)

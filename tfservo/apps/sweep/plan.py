@@ -61,18 +61,24 @@ def run_id(scn: Scenario) -> str:
 
 def point_scenario(sweep: Sweep, params: dict[str, Any], seed: int | None = None) -> Scenario:
     """The scenario of one point: the base with ``params`` set (and ``seed``); :class:`ScenarioError` if invalid."""
-    return resolve(sweep.base, sweep.base_dir, params, seed)
+    return resolve(sweep.base, sweep.base_dir, params, seed, sweep.allow_paths)
 
 
-def resolve(base: dict[str, Any], base_dir: Path, params: dict[str, Any], seed: int | None) -> Scenario:
-    """The scenario of the base mapping ``base`` (files relative to ``base_dir``) with ``params`` set (and
-    ``seed``): what a worker builds from plain data; :class:`ScenarioError` if invalid."""
+def resolve(
+    base: dict[str, Any],
+    base_dir: Path,
+    params: dict[str, Any],
+    seed: int | None,
+    allow_paths: Sequence[str] = (),
+) -> Scenario:
+    """The scenario of the base mapping ``base`` (files relative to ``base_dir``, inside it or ``allow_paths``)
+    with ``params`` set (and ``seed``): what a worker builds from plain data; :class:`ScenarioError` if invalid."""
     data = copy.deepcopy(base)
     for key, value in params.items():
         scenario_mod.set_path(data, key, copy.deepcopy(value))
     if seed is not None:
         data["seed"] = seed
-    return scenario_mod.from_dict(data, source="scenario", base_dir=base_dir)
+    return scenario_mod.from_dict(data, source="scenario", base_dir=base_dir, allow_paths=allow_paths)
 
 
 def batch_group(scn: Scenario) -> str | None:

@@ -72,7 +72,7 @@ def theory_curve(sweep: Sweep, name: str, x_key: str, x: np.ndarray) -> np.ndarr
     from tfservo.runner.build import BuildContext, geometry, intrinsics
     from tfservo.runner.registry import REGISTRY
 
-    scn = scenario_mod.from_dict(sweep.base, base_dir=sweep.base_dir)
+    scn = scenario_mod.from_dict(sweep.base, base_dir=sweep.base_dir, allow_paths=sweep.allow_paths)
     eps_f = np.full(len(x), np.nan)
     for i, v in enumerate(np.asarray(x, dtype=float)):
         eps, eta = (v, scn.controller.eta) if x_key == "controller.epsilon" else (scn.controller.epsilon, v)

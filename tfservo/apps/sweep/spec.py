@@ -31,6 +31,7 @@ import re
 import types
 import typing
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -48,6 +49,7 @@ from pydantic import (
     model_validator,
 )
 
+from tfservo.core.inputs import InputFileError, confine
 from tfservo.runner import scenario as scenario_mod
 from tfservo.runner import yamlio
 from tfservo.runner.scenario import ScenarioError
@@ -437,13 +439,22 @@ class Sweep:
     base_dir: Path  #: the folder of the base scenario file
     source: str = "sweep"  #: where the spec came from (its path), for messages
     ci: bool = False  #: whether the ``ci:`` block was merged
+    #: directories besides the base scenario's own whose files it may name (``--allow-path``)
+    allow_paths: tuple[str, ...] = ()
 
 
 def sweep_from_dict(
-    data: dict[str, Any], *, base_dir: Path | str = ".", ci: bool = False, source: str = "sweep"
+    data: dict[str, Any],
+    *,
+    base_dir: Path | str = ".",
+    ci: bool = False,
+    source: str = "sweep",
+    allow_paths: Sequence[Path | str] = (),
 ) -> Sweep:
     """Validate a sweep mapping (``base_dir``: the folder its ``scenario:`` is relative to); merge its ``ci:`` block
-    if ``ci``. Raises :class:`SweepError` (one line naming the field)."""
+    if ``ci``. Raises :class:`SweepError` (one line naming the field). The ``scenario:`` must lie in ``base_dir``
+    or the folder above it (a ``sweeps/`` folder beside its scenarios), or in one of ``allow_paths``; the files the
+    base scenario names (an axis's too) in the base scenario's folder or in one of ``allow_paths``."""
     if not isinstance(data, dict):
         raise SweepError(f"{source}: a sweep is a YAML mapping")
     data = copy.deepcopy(data)
@@ -455,6 +466,10 @@ def sweep_from_dict(
         raise SweepError(_one_line(e, source)) from None
     path = Path(base_dir) / spec.scenario
     try:
+        confine(spec.scenario, base_dir, allow_paths, field="scenario", root=Path(base_dir).resolve().parent)
+    except InputFileError as e:
+        raise SweepError(f"{source}: {e}") from None
+    try:
         base = scenario_mod.load_raw(path)
     except ScenarioError as e:
         raise SweepError(f"{source}: scenario: {e}") from None
@@ -465,17 +480,18 @@ def sweep_from_dict(
             raise SweepError(f"{source}: set.{key}: {e}") from None
     base.pop("ci", None)  # the base's own CI form is not the sweep's
     try:
-        scenario_mod.from_dict(base, source=str(path), base_dir=path.parent)
+        scenario_mod.from_dict(base, source=str(path), base_dir=path.parent, allow_paths=allow_paths)
     except ScenarioError as e:
         raise SweepError(f"{source}: scenario (with set:): {e}") from None
-    return Sweep(spec, base, path.parent.resolve(), source, ci)
+    return Sweep(spec, base, path.parent.resolve(), source, ci, tuple(str(a) for a in allow_paths))
 
 
-def load_sweep(path: Path | str, *, ci: bool = False) -> Sweep:
-    """Read and validate a sweep file (``ci``: merge its ``ci:`` block); :class:`SweepError` on bad input."""
+def load_sweep(path: Path | str, *, ci: bool = False, allow_paths: Sequence[Path | str] = ()) -> Sweep:
+    """Read and validate a sweep file (``ci``: merge its ``ci:`` block); :class:`SweepError` on bad input.
+    ``allow_paths``: directories whose files the sweep may name besides its own (``--allow-path``)."""
     path = Path(path)
     try:
         data = yamlio.load_file(path)  # size, depth, alias and duplicate-key limits (tfservo.runner.yamlio)
     except yamlio.YamlInputError as e:
         raise SweepError(str(e)) from None
-    return sweep_from_dict(data, base_dir=path.parent, ci=ci, source=str(path))
+    return sweep_from_dict(data, base_dir=path.parent, ci=ci, source=str(path), allow_paths=allow_paths)
