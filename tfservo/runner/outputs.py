@@ -11,7 +11,9 @@
 - :func:`strict_json`: JSON that strict parsers accept (``allow_nan=False``): NaN and infinities become ``null``.
 - :class:`StopSignals`: SIGINT, SIGTERM and SIGHUP turned into a stop request that the control loop polls
   between steps (so a row, a batch or a file is never cut in half); during the build (calibration) the first
-  signal raises :class:`Interrupted` instead, because no loop is there to poll it.
+  signal raises :class:`Interrupted` instead, because no loop is there to poll it. A stop never waits forever: a
+  second signal raises :class:`Interrupted` wherever the program is, and so does the first one
+  :attr:`StopSignals.GRACE_S` seconds later if the program has not ended its block by then (a write that blocks).
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ import json
 import math
 import os
 import signal
-import stat
 import tempfile
 import threading
 from collections.abc import Iterator
@@ -32,6 +33,8 @@ from types import FrameType, TracebackType
 from typing import IO, Any, ClassVar
 
 import numpy as np
+
+from tfservo.core.inputs import read_regular  # noqa: F401 - the one reader of input files, re-exported
 
 #: The files a run writes into its directory (docs/formats.rst); a new run into the directory removes them first.
 RUN_FILES: tuple[str, ...] = (
@@ -187,18 +190,6 @@ def strict_json(obj: Any) -> str:
     return json.dumps(finite_or_none(obj), indent=2, allow_nan=False) + "\n"
 
 
-def read_regular(path: Path, *, max_bytes: int) -> bytes:
-    """The bytes of ``path`` if it is a regular file, not a symlink, of at most ``max_bytes``; else OSError."""
-    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC | getattr(os, "O_NONBLOCK", 0))
-    with os.fdopen(fd, "rb") as fh:
-        st = os.fstat(fh.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            raise OSError(errno.EINVAL, "not a regular file", str(path))
-        if st.st_size > max_bytes:
-            raise OSError(errno.EFBIG, f"larger than {max_bytes} bytes", str(path))
-        return fh.read(max_bytes + 1)[:max_bytes]
-
-
 class RunDir:
     """A run's output directory, owned while open: created if needed, locked (``fcntl.flock``) and cleared of
     the files an earlier run left (:data:`RUN_FILES`, their temporaries). Use as a context manager::
@@ -285,12 +276,17 @@ class StopSignals:
     """SIGINT, SIGTERM and SIGHUP as a stop request while active (a context manager; main thread only, else a
     no-op that leaves Python's default handling).
 
-    :attr:`requested` turns true at the first signal (later ones are ignored: the outputs are being written).
-    Inside :meth:`raising` the first signal raises :class:`Interrupted` (code with no loop to poll it: the
-    build). Nested uses share the outermost instance (:meth:`current`).
+    :attr:`requested` turns true at the first signal (the loop stops at its next step and the outputs are
+    written). Inside :meth:`raising` the first signal raises :class:`Interrupted` (code with no loop to poll it:
+    the build). A second signal raises :class:`Interrupted` wherever it lands, and if the block has not ended
+    :attr:`GRACE_S` seconds after the first signal, that signal is delivered again (a syscall blocked in a read or
+    a write is interrupted by it, then raises): a stop never hangs. Nested uses share the outermost instance
+    (:meth:`current`).
     """
 
     SIGNALS: ClassVar[tuple[signal.Signals, ...]] = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    #: seconds from the first signal to a forced stop (writing the outputs of a stopped run takes 1-3 s)
+    GRACE_S: ClassVar[float] = 10.0
     _active: ClassVar[StopSignals | None] = None
 
     def __init__(self) -> None:
@@ -298,6 +294,7 @@ class StopSignals:
         self._raise = False
         self._old: dict[int, Any] = {}
         self._installed = False
+        self._ended = threading.Event()
 
     @classmethod
     def current(cls) -> StopSignals | None:
@@ -315,11 +312,19 @@ class StopSignals:
         return None if self.signum is None else signal.Signals(self.signum).name
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
-        if self.signum is not None:
-            return
+        if self.signum is not None:  # a second signal, or the first one again after GRACE_S: stop here
+            raise Interrupted(self.signum)
         self.signum = signum
         if self._raise:
             raise Interrupted(signum)
+        main = threading.main_thread().ident
+        if main is not None:
+            threading.Thread(target=self._force, args=(signum, main), name="tfservo-stop", daemon=True).start()
+
+    def _force(self, signum: int, main: int) -> None:
+        """After GRACE_S, deliver ``signum`` to the main thread again unless the block has ended."""
+        if not self._ended.wait(self.GRACE_S) and self._installed:
+            signal.pthread_kill(main, signum)
 
     @contextmanager
     def raising(self) -> Iterator[None]:
@@ -343,6 +348,7 @@ class StopSignals:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
+        self._ended.set()
         if self._installed:
             for s, h in self._old.items():
                 signal.signal(s, h if h is not None else signal.SIG_DFL)
