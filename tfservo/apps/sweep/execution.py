@@ -137,11 +137,43 @@ def run_task(payload: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def _init_worker() -> None:
-    """Pool workers leave Ctrl-C to the driver (which cancels the pool); a run must not end as 'interrupted'."""
+#: seconds between a pool worker's checks that its driver is alive (where PR_SET_PDEATHSIG is not there)
+PARENT_POLL_S = 0.5
+
+
+def _die_with_parent(parent: int) -> None:
+    """Make this process end when ``parent`` (the sweep's driver) dies, even by ``kill -9``: Linux's
+    ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, and everywhere a daemon thread that polls ``os.getppid()``."""
+    import ctypes
+    import ctypes.util
+    import signal
+    import threading
+
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the driver died before the line above: nothing would send the signal
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="tfservo-parent-watch", daemon=True).start()
+
+
+def _init_worker(parent: int | None = None) -> None:
+    """Pool workers leave Ctrl-C to the driver (which cancels the pool); a run must not end as 'interrupted'.
+    They end with their driver (``parent``, its pid): a ``kill -9`` of the sweep leaves no worker running."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent is not None:
+        _die_with_parent(parent)
 
 
 def _local(payloads: list[dict[str, Any]], workers: int, done: Callable[[list[dict[str, Any]]], None]) -> None:
@@ -157,6 +189,7 @@ def _local(payloads: list[dict[str, Any]], workers: int, done: Callable[[list[di
         max_workers=min(workers, len(payloads)),
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_init_worker,
+        initargs=(os.getpid(),),
     )
     pending: set[Future[list[dict[str, Any]]]] = {pool.submit(run_task, p) for p in payloads}
     try:
