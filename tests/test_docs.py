@@ -41,6 +41,7 @@ MODULES = (
     "tfservo.core.interfaces",
     "tfservo.core.version",
     "tfservo.core.types",
+    "tfservo.core.inputs",
     "tfservo.parts.estimators",
     "tfservo.parts.calibration",
     "tfservo.parts.control",

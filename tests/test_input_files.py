@@ -116,18 +116,18 @@ def test_proc_self_environ_is_refused_and_the_environment_never_printed(tmp_path
 
 
 def test_allow_path_accepts_a_file_outside(capsys, tmp_path):
-    shared = tmp_path / "shared"
-    shared.mkdir()
-    (shared / "cr.csv").write_text(GOOD_CSV)
-    s = scenario_with_csv(tmp_path / "sc" / "s.yaml", "../shared/cr.csv")
+    common = tmp_path / "common"
+    common.mkdir()
+    (common / "cr.csv").write_text(GOOD_CSV)
+    s = scenario_with_csv(tmp_path / "sc" / "s.yaml", "../common/cr.csv")
     rc, _, err = run_cli(capsys, "run", s, *FAST, "--out", tmp_path / "out")
     assert rc == 2 and "--allow-path" in err
-    rc, _, err = run_cli(capsys, "run", s, *FAST, "--out", tmp_path / "out", "--allow-path", shared)
+    rc, _, err = run_cli(capsys, "run", s, *FAST, "--out", tmp_path / "out", "--allow-path", common)
     assert rc == 0, err
-    scn = scenario.load(s, allow_paths=[shared])
-    assert scn.target.motion.file == str((shared / "cr.csv").resolve())
-    s2 = scenario_with_csv(tmp_path / "sc" / "abs.yaml", str(shared / "cr.csv"))
-    rc, _, err = run_cli(capsys, "check", s2, "--set", "duration=0.5", "--allow-path", shared)
+    scn = scenario.load(s, allow_paths=[common])
+    assert scn.target.motion.file == str((common / "cr.csv").resolve())
+    s2 = scenario_with_csv(tmp_path / "sc" / "abs.yaml", str(common / "cr.csv"))
+    rc, _, err = run_cli(capsys, "check", s2, "--set", "duration=0.5", "--allow-path", common)
     assert "error" not in err.lower() and rc in (0, 1), err  # ran (the short run may fail its checks)
     # a file inside the scenario's own directory needs nothing; a symlink that stays inside is followed
     (tmp_path / "sc" / "own.csv").write_text(GOOD_CSV)

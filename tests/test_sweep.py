@@ -268,6 +268,7 @@ def test_a_signal_stops_the_sweep_with_the_finished_runs_kept(tmp_path, signame)
     spec.write_text(yaml.safe_dump(_spec(execution={"batch_size": 1}, set={"duration": 40, "recording.figure": False})))
     out = tmp_path / "o"
     cmd = [sys.executable, "-m", "tfservo", "sweep", str(spec), "--out", str(out), "--workers", "2", "--no-batch"]
+    cmd += ["--allow-path", str(SCENARIOS)]  # the spec in tmp_path names a shipped scenario
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     t0 = time.monotonic()
     while not list((out / "parts").glob("*.parquet")) and time.monotonic() - t0 < 120 and p.poll() is None:
@@ -473,9 +474,9 @@ def test_cond19_radius_is_where_condition_19_holds(kind):
 
 
 # ------------------------------------------------------------------------------------------------------- CLI
-def _cli(*args, env=None, cwd=None):
+def _cli(*args, env=None, cwd=None):  # the specs in tmp_path name the shipped scenarios: --allow-path them
     return subprocess.run(
-        [sys.executable, "-m", "tfservo", "sweep", *map(str, args)],
+        [sys.executable, "-m", "tfservo", "sweep", *map(str, args), "--allow-path", str(SCENARIOS)],
         capture_output=True, text=True, timeout=300, env=env, cwd=cwd,
     )  # fmt: skip
 
