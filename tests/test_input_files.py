@@ -211,11 +211,15 @@ def test_read_regular_refuses_what_is_not_a_regular_file(tmp_path):
     # a /proc file says 0 bytes and holds more: the cap holds while reading
     with pytest.raises(inputs.InputFileError, match="larger than 4 bytes"):
         inputs.read_regular("/proc/self/status", max_bytes=4)
+    if os.access("/proc/kmsg", os.R_OK):  # as root: a read would wait for the kernel's next message
+        with pytest.raises(inputs.InputFileError, match="would block|cannot read"):
+            inputs.read_regular("/proc/kmsg", max_bytes=100)
 
 
-@pytest.mark.parametrize("where", ["csv", "scenario", "sweep"])
+@pytest.mark.parametrize("where", ["csv", "scenario", "sweep", "scanned"])
 def test_a_fifo_nobody_writes_is_refused_at_once(tmp_path, where):
-    """As the CSV, the scenario file itself or the sweep file: exit 2 in seconds (it blocked run and check for good)."""
+    """As the CSV, the scenario file itself, the sweep file, or a ``*.yaml`` that ``check DIR`` finds (beside a
+    symlink to a file outside): exit 2 in seconds (it blocked run and check for good)."""
     d = tmp_path / "sc"
     d.mkdir()
     os.mkfifo(d / "fifo.yaml")
@@ -224,8 +228,12 @@ def test_a_fifo_nobody_writes_is_refused_at_once(tmp_path, where):
         argv = ["check", scenario_with_csv(d / "s.yaml", "fifo.csv")]
     elif where == "scenario":
         argv = ["run", d / "fifo.yaml", "--out", tmp_path / "out"]
-    else:
+    elif where == "sweep":
         argv = ["sweep", d / "fifo.yaml", "--out", tmp_path / "out"]
+    else:
+        (tmp_path / "secret.yaml").write_text(f"name: {SECRET}\n")
+        (d / "link.yaml").symlink_to(tmp_path / "secret.yaml")
+        argv = ["check", d, "--out", tmp_path / "out"]
     t0 = time.monotonic()
     try:
         p = tfservo(*argv, timeout=30)
@@ -233,6 +241,8 @@ def test_a_fifo_nobody_writes_is_refused_at_once(tmp_path, where):
         pytest.fail(f"tfservo {argv[0]} blocked on a FIFO")
     assert time.monotonic() - t0 < 25
     assert p.returncode == 2 and "a FIFO, not a regular file" in p.stdout + p.stderr, p.stdout + p.stderr
+    if where == "scanned":
+        assert "link.yaml: is a symlink" in p.stdout and SECRET not in p.stdout + p.stderr, p.stdout
 
 
 # --------------------------------------------------------------------------------- cause 6: CSV rows
