@@ -115,6 +115,13 @@ def test_proc_self_environ_is_refused_and_the_environment_never_printed(tmp_path
     assert "NUL byte" in p.stderr
 
 
+def test_a_file_name_with_a_nul_or_control_characters_is_one_escaped_line(tmp_path):
+    for name, shown in (("a\x00b.csv", "a\\x00b.csv"), ("../\n::error file=x::forged", "../\\n::error")):
+        with pytest.raises(scenario.ScenarioError) as e:
+            scenario.from_dict({"name": "x", "target": {"motion": {"kind": "csv", "file": name}}}, base_dir=tmp_path)
+        assert "\n" not in str(e.value) and "\x00" not in str(e.value) and shown in str(e.value), str(e.value)
+
+
 def test_allow_path_accepts_a_file_outside(capsys, tmp_path):
     common = tmp_path / "common"
     common.mkdir()

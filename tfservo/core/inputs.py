@@ -59,6 +59,8 @@ def read_regular(path: Path | str, *, max_bytes: int, limit_hint: str = "") -> b
     flags = os.O_RDONLY | os.O_CLOEXEC | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
     try:
         fd = os.open(path, flags)
+    except ValueError:  # a NUL in the name
+        raise InputFileError(path, "not a valid file name (a NUL character)") from None
     except OSError as e:
         if e.errno == errno.ELOOP:
             raise InputFileError(path, "is a symlink (not read: name the file itself)", errno.ELOOP) from None
@@ -108,7 +110,10 @@ def confine(
     otherwise. Only the path is looked at: the file is not opened here (:func:`read_regular` does that)."""
     base = Path(os.path.realpath(base_dir))
     raw = Path(name)
-    real = Path(os.path.realpath(base / raw))
+    try:
+        real = Path(os.path.realpath(base / raw))
+    except ValueError:  # a NUL in the name
+        raise InputFileError(f"{field}: {name}", "not a valid file name (a NUL character)") from None
     top = Path(os.path.realpath(root)) if root is not None else base
     roots = [top, *(Path(os.path.realpath(a)) for a in allow)]
     if any(_under(real, r) for r in roots):
@@ -117,12 +122,14 @@ def confine(
     where = f"{how} {'outside ' if raw.is_absolute() else ''}{shown(root if root is not None else base_dir)}"
     also = " and the --allow-path directories" if allow else ""
     raise InputFileError(
-        f"{field}: {shown(name)}",
+        f"{field}: {name}",
         f"{where}{also}: not read (an input names files in its own directory; --allow-path DIR allows another)",
         errno.EACCES,
     )
 
 
 def shown(path: Path | str) -> str:
-    """A path for a message: control characters and backslashes escaped (a name cannot forge a log line)."""
-    return "".join(c if c.isprintable() and c != "\\" else ascii(c)[1:-1] for c in str(path))
+    """A path for a message: control characters and backslashes escaped (a name cannot forge a log line), at most
+    about 200 characters."""
+    text = "".join(c if c.isprintable() and c != "\\" else ascii(c)[1:-1] for c in str(path))
+    return text if len(text) <= 200 else f"{text[:100]}...{text[-97:]}"
