@@ -274,6 +274,34 @@ def test_a_csv_over_the_row_limit_is_refused_naming_the_limit(capsys, tmp_path):
     assert motion.DEFAULT_MAX_CSV_ROWS == MAX_CSV_ROWS
 
 
+@pytest.mark.parametrize("interpolation", ["hold", "linear"])
+def test_a_csv_at_the_row_limit_costs_little_and_integrates_as_before(tmp_path, interpolation):
+    """20,000 rows over 3 s: each step found its segment and its breaks by a linear scan (hold: 28.7 s for a 3 s run;
+    linear: np.interp copied the strided times at every call, 50 s); by bisection, the same numbers in well under
+    a second."""
+    import numpy as np
+
+    f = tmp_path / "c.csv"
+    n = MAX_CSV_ROWS
+    f.write_text(
+        "t,vx,vy,omega\n" + "".join(f"{3.0 * i / n:.7f},{0.05 + 0.01 * (i % 7)},0,{0.001 * i}\n" for i in range(n))
+    )
+    m = motion.csv_motion(f, interpolation=interpolation)
+    g = np.zeros(3)
+    t0 = time.perf_counter()
+    for k in range(90):
+        g = m.integrate(g, k / 30.0, 1 / 30.0)
+    assert time.perf_counter() - t0 < 2.0
+    if interpolation == "hold":  # the linear scan, forced, gives the same bits
+        slow = motion.SegmentsMotion(m.script)
+        slow.__dict__["_starts"] = None
+        g1, g2 = np.zeros(3), np.zeros(3)
+        for k in range(40, 43):  # three steps of the scan (each crosses 222 rows, 20,000 compared at each)
+            g1, g2 = m.integrate(g1, k / 30.0, 1 / 30.0), slow.integrate(g2, k / 30.0, 1 / 30.0)
+        assert g1.tolist() == g2.tolist()
+        assert m.c_r(1.2345).tolist() == slow.c_r(1.2345).tolist()
+
+
 def test_csv_messages_name_the_line_never_the_content(tmp_path):
     f = tmp_path / "c.csv"
     for text, needle in (

@@ -19,6 +19,7 @@ exact for piecewise-constant motions, sampled (``CR_MAX_SAMPLES`` points, or the
 
 from __future__ import annotations
 
+import bisect
 import csv
 import io
 import math
@@ -70,10 +71,21 @@ class SegmentsMotion:
 
     def c_r(self, t: float) -> np.ndarray:
         """c_r(t) [m/s, m/s, rad/s] in F_r."""
-        for s in self.script:
-            if s.t0 <= t < s.t1:
-                return np.asarray(s.c_r, dtype=float)
-        return np.zeros(3)
+        s = self._at(t)
+        return np.zeros(3) if s is None else np.asarray(s.c_r, dtype=float)
+
+    @cached_property
+    def _starts(self) -> tuple[float, ...] | None:
+        """The segments' starts when strictly increasing (a bisection finds t's segment), else None."""
+        starts = tuple(s.t0 for s in self.script)
+        return starts if all(a < b for a, b in zip(starts, starts[1:], strict=False)) else None
+
+    def _at(self, t: float) -> Segment | None:
+        """The first segment with t0 <= t < t1 (by bisection: a CSV motion has thousands), or None."""
+        if self._starts is None:
+            return next((s for s in self.script if s.t0 <= t < s.t1), None)
+        i = bisect.bisect_right(self._starts, t) - 1
+        return self.script[i] if i >= 0 and t < self.script[i].t1 else None
 
     def breakpoints(self) -> list[float]:
         """The segment boundaries [s], sorted."""
@@ -103,17 +115,16 @@ class SegmentsMotion:
             return g_or  # still: nothing to integrate
         o = kernels.SCALAR
         g = (float(g_or[0]), float(g_or[1]), float(g_or[2]))
-        cuts = [t] + [b for b in self._breaks if t < b < t + dt] + [t + dt]
+        br = self._breaks  # sorted: the breaks inside (t, t + dt) by bisection
+        cuts = [t, *br[bisect.bisect_right(br, t) : bisect.bisect_left(br, t + dt)], t + dt]
         for ta, tb in zip(cuts[:-1], cuts[1:], strict=True):
             h, c = tb - ta, self._c_r_tuple(0.5 * (ta + tb))
             g = kernels.compose(o, g, kernels.exp(o, h * c[0], h * c[1], h * c[2]))
         return np.array(g)
 
     def _c_r_tuple(self, t: float) -> Vec3:
-        for s in self.script:
-            if s.t0 <= t < s.t1:
-                return s.c_r or (0.0, 0.0, 0.0)
-        return (0.0, 0.0, 0.0)
+        s = self._at(t)
+        return (0.0, 0.0, 0.0) if s is None else (s.c_r or (0.0, 0.0, 0.0))
 
 
 #: The motion of a target that holds still (calibration, fixed-target scenarios).
@@ -147,6 +158,12 @@ class FunctionMotion:
         ts = np.concatenate([np.linspace(0.0, t1, n), [b for b in self.breaks if b < t1]])
         return float(max(np.linalg.norm(self.c_r(float(t))) for t in ts)) if len(ts) else 0.0
 
+    @cached_property
+    def _sorted_breaks(self) -> tuple[float, ...] | None:
+        """``breaks`` when sorted (a bisection finds those of a step), else None."""
+        b = self.breaks
+        return b if all(x <= y for x, y in zip(b, b[1:], strict=False)) else None
+
     def segments(self, duration: float) -> tuple[Segment, ...]:
         """One varying segment [0, t_end), then still."""
         return _cover([Segment(0.0, self.t_end, None, self.label)], duration)
@@ -158,7 +175,12 @@ class FunctionMotion:
         if t >= self.t_end:
             return g_or
         g = (float(g_or[0]), float(g_or[1]), float(g_or[2]))
-        cuts = [t] + [b for b in (*self.breaks, self.t_end) if t < b < t + dt] + [t + dt]
+        br = self._sorted_breaks
+        if br is None:
+            inside = [b for b in self.breaks if t < b < t + dt]
+        else:  # by bisection: a CSV motion has thousands
+            inside = list(br[bisect.bisect_right(br, t) : bisect.bisect_left(br, t + dt)])
+        cuts = [t, *inside, *([self.t_end] if t < self.t_end < t + dt else []), t + dt]
         for ta, tb in zip(cuts[:-1], cuts[1:], strict=True):
             n = max(1, math.ceil((tb - ta) / self.max_step_s - 1e-9))
             h = (tb - ta) / n
@@ -260,7 +282,7 @@ def csv_motion(
     (exact integration); ``linear``: interpolated between rows. c_r = 0 before the first row and from the last
     row's t on."""
     data = read_csv(path, max_rows=max_rows)
-    t = data[:, 0]
+    t = np.ascontiguousarray(data[:, 0])  # np.interp copies a strided xp at every call (O(rows))
     if interpolation == "hold":
         items: list[tuple[float, Sequence[float]]] = []
         if t[0] > 0:
