@@ -292,6 +292,10 @@ def test_a_csv_at_the_row_limit_costs_little_and_integrates_as_before(tmp_path, 
     for k in range(90):
         g = m.integrate(g, k / 30.0, 1 / 30.0)
     assert time.perf_counter() - t0 < 2.0
+    if interpolation == "linear":  # ||c_r||max samples 40,000 points (the theory asks for it 4 times): 2.8 s before
+        t0 = time.perf_counter()
+        m.cr_max(3.0)
+        assert time.perf_counter() - t0 < 1.5
     if interpolation == "hold":  # the linear scan, forced, gives the same bits
         slow = motion.SegmentsMotion(m.script)
         slow.__dict__["_starts"] = None
