@@ -285,8 +285,9 @@ class StopSignals:
     """
 
     SIGNALS: ClassVar[tuple[signal.Signals, ...]] = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-    #: seconds from the first signal to a forced stop (writing the outputs of a stopped run takes 1-3 s)
-    GRACE_S: ClassVar[float] = 10.0
+    #: seconds from the first signal to a forced stop (writing the outputs of a stopped run takes 1-3 s, 10+ s on a
+    #: loaded machine)
+    GRACE_S: ClassVar[float] = 30.0
     _active: ClassVar[StopSignals | None] = None
 
     def __init__(self) -> None:
