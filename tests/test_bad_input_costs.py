@@ -261,7 +261,7 @@ def sweep_file(tmp_path, **change) -> str:
 
 
 def sweep_refused(capsys, tmp_path, f: str, needle: str, *extra: str) -> str:
-    rc, err = run_cli(capsys, "sweep", f, "--out", tmp_path / "o", *extra)
+    rc, err = run_cli(capsys, "sweep", f, "--out", tmp_path / "o", "--allow-path", SCENARIOS, *extra)  # names them
     lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
     assert not (tmp_path / "o").exists()  # refused before anything was written
@@ -293,7 +293,7 @@ def test_a_long_expansion_says_how_far_it_is(monkeypatch, tmp_path):
     monkeypatch.setattr(sweep_plan, "PROGRESS_RUNS", 10)
     monkeypatch.setattr(sweep_plan, "PROGRESS_S", -1.0)
     lines: list[str] = []
-    runs = sweep_plan.expand(sweep_spec.load_sweep(sweep_file(tmp_path)), lines.append)
+    runs = sweep_plan.expand(sweep_spec.load_sweep(sweep_file(tmp_path), allow_paths=[SCENARIOS]), lines.append)
     assert len(runs) == 70
     assert lines[0] == "tfservo: sweep noise: expanding 70 runs (each point validated)"
     assert lines[1].startswith("  expanded 0/70 runs") and len(lines) == 15  # one line a point
@@ -325,7 +325,8 @@ def test_max_runs_below_one_refused(capsys, tmp_path, n):
     with pytest.raises(sweep_spec.SweepError, match="max_runs: must be >= 1"):
         from tfservo.apps.sweep import run_sweep
 
-        run_sweep(sweep_file(tmp_path), tmp_path / "api", max_runs=int(n))
+        sw = sweep_spec.load_sweep(sweep_file(tmp_path), allow_paths=[SCENARIOS])  # it names the shipped scenario
+        run_sweep(sw, tmp_path / "api", max_runs=int(n))
     assert not (tmp_path / "api").exists()
 
 
