@@ -265,7 +265,11 @@ def test_a_signal_stops_the_sweep_with_the_finished_runs_kept(tmp_path, signame)
     import time
 
     spec = tmp_path / "s.yaml"
-    spec.write_text(yaml.safe_dump(_spec(execution={"batch_size": 1}, set={"duration": 40, "recording.figure": False})))
+    # 400 s runs (a few tenths of a second each): the signal lands well before the last of the six ends (with 40 s
+    # runs all six could finish between the first part file and the signal, and nothing was left to interrupt)
+    spec.write_text(
+        yaml.safe_dump(_spec(execution={"batch_size": 1}, set={"duration": 400, "recording.figure": False}))
+    )
     out = tmp_path / "o"
     cmd = [sys.executable, "-m", "tfservo", "sweep", str(spec), "--out", str(out), "--workers", "2", "--no-batch"]
     cmd += ["--allow-path", str(SCENARIOS)]  # the spec in tmp_path names a shipped scenario
