@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from tfservo.core.interfaces import Camera, Controller, Estimator, Motion, OracleEstimator, PanControl, World
+from tfservo.core.text import one_line
 from tfservo.core.types import Intrinsics
 from tfservo.laws import expr, se2, sensor
 from tfservo.parts import faults
@@ -32,7 +33,11 @@ from tfservo.runner.simulation import Simulation
 
 
 class BuildError(ValueError):
-    """A scenario's parts could not be built (a value the schema cannot check alone, a failed calibration)."""
+    """A scenario's parts could not be built (a value the schema cannot check alone, a failed calibration); the
+    message's control characters escaped (:func:`tfservo.core.text.one_line`)."""
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*(one_line(a) if isinstance(a, str) else a for a in args))
 
 
 @dataclass

@@ -33,6 +33,7 @@ from pydantic import (
 )
 
 from tfservo.core.inputs import InputFileError, confine
+from tfservo.core.text import one_line
 from tfservo.laws import expr
 from tfservo.parts.faults import Faults
 from tfservo.parts.motion import DEFAULT_MAX_CSV_ROWS
@@ -54,7 +55,11 @@ PosFloat = Annotated[float, Field(gt=0)]
 
 
 class ScenarioError(ValueError):
-    """Bad scenario input (file, schema or value); the message is one line naming the field."""
+    """Bad scenario input (file, schema or value); the message is one line naming the field, control characters
+    escaped (:func:`tfservo.core.text.one_line`: a key or value cannot forge a log line)."""
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*(one_line(a) if isinstance(a, str) else a for a in args))
 
 
 class _Strict(BaseModel):

@@ -19,12 +19,17 @@ from typing import Any
 import yaml
 
 from tfservo.core.inputs import InputFileError, read_regular
+from tfservo.core.text import one_line
 
 _Loader: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when available
 
 
 class YamlInputError(ValueError):
-    """A YAML input refused: unreadable, too large, not UTF-8, not YAML, or over a limit (one line)."""
+    """A YAML input refused: unreadable, too large, not UTF-8, not YAML, or over a limit (one line, control
+    characters escaped: :func:`tfservo.core.text.one_line`)."""
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*(one_line(a) if isinstance(a, str) else a for a in args))
 
 
 @dataclass(frozen=True)

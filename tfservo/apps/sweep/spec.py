@@ -50,6 +50,7 @@ from pydantic import (
 )
 
 from tfservo.core.inputs import InputFileError, confine
+from tfservo.core.text import one_line
 from tfservo.runner import scenario as scenario_mod
 from tfservo.runner import yamlio
 from tfservo.runner.scenario import ScenarioError
@@ -74,7 +75,11 @@ _METRIC_KEY = re.compile(r"^[A-Za-z_]\w*(\[\d+\])*(\.[A-Za-z_]\w*(\[\d+\])*)*$")
 
 
 class SweepError(ValueError):
-    """Bad sweep input (file, schema, values, output folder); the message is one line naming the field."""
+    """Bad sweep input (file, schema, values, output folder); the message is one line naming the field, control
+    characters escaped (:func:`tfservo.core.text.one_line`)."""
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*(one_line(a) if isinstance(a, str) else a for a in args))
 
 
 class _Strict(BaseModel):
