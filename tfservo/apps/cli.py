@@ -20,6 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tfservo.core.text import one_line
+
 if TYPE_CHECKING:
     from tfservo.runner.scenario import Scenario
 
@@ -39,7 +41,7 @@ class _State:
 
 
 def _err(msg: str) -> None:
-    print(f"tfservo: error: {msg}", file=sys.stderr)
+    print(f"tfservo: error: {one_line(msg)}", file=sys.stderr)  # one line: no forged log line from user text
     if _State.debug and sys.exc_info()[0] is not None:
         traceback.print_exc()
 
@@ -114,21 +116,27 @@ def check_viewer(url: str) -> None:
 def _unexpected(e: BaseException) -> int:
     """Exit 3 for an error no check foresaw: one line, the traceback in ``error.log`` (the output directory when
     known, else a temporary file), printed too with ``--debug``."""
+    from tfservo.runner.outputs import OutputError, write_text_atomic
+
     text = "".join(traceback.format_exception(type(e), e, e.__traceback__))
     where = None
-    candidates = [_State.log_dir / "error.log"] if _State.log_dir is not None else []
-    candidates.append(Path(tempfile.gettempdir()) / f"tfservo-error-{os.getpid()}.log")
-    for path in candidates:
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(text, encoding="utf-8")
-            where = path
-            break
+    if _State.log_dir is not None:
+        try:  # a temporary file and a rename: an error.log planted as a symlink is replaced, never followed
+            _State.log_dir.mkdir(parents=True, exist_ok=True)
+            where = write_text_atomic(_State.log_dir / "error.log", text)
+        except (OSError, OutputError):
+            pass
+    if where is None:
+        try:  # a fresh file (O_EXCL), not a name in /tmp that another user could have planted
+            fd, name = tempfile.mkstemp(prefix="tfservo-error-", suffix=".log")
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            where = Path(name)
         except OSError:
-            continue
+            pass
     first = " ".join(str(e).split())[:300]
     saved = f"traceback in {where}" if where is not None else "the traceback could not be written"
-    print(f"tfservo: error: unexpected {type(e).__name__}: {first} ({saved})", file=sys.stderr)
+    print(f"tfservo: error: {one_line(f'unexpected {type(e).__name__}: {first} ({saved})')}", file=sys.stderr)
     if _State.debug:
         print(text, file=sys.stderr, end="")
     return EXIT_RUN
@@ -142,7 +150,7 @@ def _print_checks(checks: list[dict]) -> None:
         status = check_status(c)
         expr = f" ({c['bound_expr']})" if c.get("bound_expr") and not _is_number(c["bound_expr"]) else ""
         if status == NOT_EVALUATED:
-            print(f"  [N/E]  {c['name']}: not evaluated, {c.get('reason') or 'no value'}{expr}")
+            print(one_line(f"  [N/E]  {c['name']}: not evaluated, {c.get('reason') or 'no value'}{expr}"))
             continue
         v = c["value"]
         vs = f"{v:.4g}" if isinstance(v, float) else str(v)
@@ -150,7 +158,7 @@ def _print_checks(checks: list[dict]) -> None:
         bs = f"{b:.4g}" if isinstance(b, float) else str(b)
         plain = (None, "value > bound", "differs")  # reasons the line itself shows
         why = f"  ({c['reason']})" if status == FAIL and c.get("reason") not in plain else ""
-        print(f"  [{status.upper()}] {c['name']} = {vs} {c['op']} {bs}{expr}{why}")
+        print(one_line(f"  [{status.upper()}] {c['name']} = {vs} {c['op']} {bs}{expr}{why}"))
     n = count_statuses(checks)
     print(f"  {n['pass']} passed, {n['fail']} failed, {n['not_evaluated']} not evaluated")
 

@@ -29,10 +29,11 @@ from pathlib import Path
 from typing import Any
 
 from tfservo.apps.api import run_scenario
+from tfservo.core.text import one_line
 from tfservo.runner import golden, scenario
 from tfservo.runner.build import BuildError
 from tfservo.runner.metrics import FAIL, NOT_EVALUATED, check_status, checks_ok, count_statuses, unevaluable_checks
-from tfservo.runner.outputs import OutputError, StopSignals, strict_json, write_text_atomic
+from tfservo.runner.outputs import STALE_S, OutputError, StopSignals, remove_temporaries, strict_json, write_text_atomic
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_RUN = 0, 1, 2, 3
 #: Row statuses, most severe first, and the exit code each gives (the worst row decides).
@@ -174,12 +175,13 @@ def _run_suite(
         seen[scn.name] = f
         valid.append((f, scn))
     for r in rows:
-        print(f"tfservo: error: {r.error}")
+        print(f"tfservo: error: {one_line(r.error)}")  # a file's name, a key: escaped, one line
     if not valid and not rows:
         print("tfservo: error: no scenario files found")
         return EXIT_INPUT
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+        remove_temporaries(out, ("check.json",), older_than_s=STALE_S)  # left by a suite killed mid-write
     bad = f", {len(rows)} invalid" if rows else ""
     log(f"tfservo check: {len(valid)} scenario(s){' in CI form' if ci else ''}{bad}")
     width = max([len(s.name) for _, s in valid] + [len(r.name) for r in rows] + [8])

@@ -20,13 +20,15 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import glob
 import json
 import math
 import os
 import signal
 import tempfile
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -48,6 +50,9 @@ RUN_FILES: tuple[str, ...] = (
 )
 #: The lock file of a run directory (kept: removing it would let two runs lock two different files).
 LOCK_NAME = ".tfservo.lock"
+#: A temporary file untouched this long [s] in a directory no lock owns is a killed writer's (removed at the next
+#: start: :func:`remove_temporaries`); a live writer's is seconds old at most.
+STALE_S = 600.0
 
 
 class OutputError(Exception):
@@ -159,6 +164,29 @@ def write_text_atomic(path: Path | str, text: str) -> Path:
     return write_bytes_atomic(path, text.encode("utf-8"))
 
 
+def remove_temporaries(directory: Path | str, names: Iterable[str], *, older_than_s: float = 0.0) -> list[Path]:
+    """Remove the temporary files a writer of ``names`` in ``directory`` left when it was killed mid-write
+    (``SIGKILL``: no ``except`` ran): ``.<stem>.*.tmp<suffix>`` (:class:`AtomicFile`, :func:`atomic_path`) and
+    ``<name>.tmp`` (the recording). ``older_than_s``: only those last modified that long ago (a directory no lock
+    owns: another process's temporary being written is left alone). A symlink is removed, never followed; a
+    directory is left. Returns the paths removed."""
+    d = Path(directory)
+    now = time.time()
+    removed: list[Path] = []
+    for name in names:
+        prefix, suffix = _tmp_prefix_suffix(d / name)
+        for f in [*d.glob(glob.escape(prefix) + "*" + glob.escape(suffix)), d / (name + ".tmp")]:
+            try:
+                st = f.lstat()
+                if stat.S_ISDIR(st.st_mode) or now - st.st_mtime < older_than_s:
+                    continue
+                f.unlink()
+                removed.append(f)
+            except FileNotFoundError:
+                continue
+    return removed
+
+
 def finite_or_none(obj: Any) -> Any:
     """``obj`` with every non-finite float (NaN, inf) replaced by None, numpy scalars and arrays made Python."""
     if isinstance(obj, bool | str | int) or obj is None:
@@ -222,10 +250,16 @@ class RunDir:
             raise OutputError(f"{p}: exists and is not a directory")
         try:
             p.mkdir(parents=True, exist_ok=True)
-            fd = os.open(p / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, _FILE_MODE)
+            flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC | getattr(os, "O_NONBLOCK", 0)  # a FIFO
+            fd = os.open(p / LOCK_NAME, flags, _FILE_MODE)
         except OSError as e:
             why = "a symlink is planted there" if e.errno == errno.ELOOP else (e.strerror or str(e))
             raise OutputError(f"{p}: cannot be used as an output directory ({why})") from e
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:  # the lock is truncated: never another file's link
+            os.close(fd)
+            what = "is not a regular file" if not stat.S_ISREG(st.st_mode) else "is a hard link to another file"
+            raise OutputError(f"{p}: cannot be used as an output directory ({LOCK_NAME} {what}; remove it)")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as e:

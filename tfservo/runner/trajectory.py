@@ -196,8 +196,11 @@ class Trajectory(Mapping[str, np.ndarray]):
         return self._data[self._n - 1].copy()
 
     def write_csv(self, path: Path) -> None:
-        """Write ``trajectory.csv`` (header, then one row per step) to ``path``."""
-        Path(path).write_text(csv_header() + format_rows(self.array()), encoding="utf-8", newline="")
+        """Write ``trajectory.csv`` (header, then one row per step) to ``path`` (a temporary file and a rename: never
+        through a symlink planted there)."""
+        from tfservo.runner.outputs import write_text_atomic
+
+        write_text_atomic(path, csv_header() + format_rows(self.array()))
 
     # Mapping[str, ndarray]
     def __getitem__(self, name: str) -> np.ndarray:

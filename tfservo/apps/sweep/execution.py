@@ -28,10 +28,13 @@ from tfservo.apps.sweep.plan import Task, digest, expand, pending, plan_tasks, r
 from tfservo.apps.sweep.report import write_report
 from tfservo.apps.sweep.spec import Sweep, SweepError, load_sweep
 from tfservo.apps.sweep.table import SweepResult, build_table, write_table
+from tfservo.core.text import one_line
 from tfservo.core.version import __version__
-from tfservo.runner.outputs import OutputError, RunDir, StopSignals, json_default, write_text_atomic
+from tfservo.runner.outputs import OutputError, RunDir, StopSignals, json_default, remove_temporaries, write_text_atomic
 from tfservo.runner.scenario import Scenario
 
+#: The files a sweep writes in its folder besides ``parts/`` (their temporaries, left by a kill, go at the next start).
+SWEEP_FILES = ("sweep.json", "results.parquet", "summary.png", "report.html")
 #: Install hint for the optional Ray executor.
 RAY_HINT = "pip install tfservo[ray]"
 #: Where the runs execute: ``local`` (a process pool) or ``ray`` (Ray tasks)
@@ -354,8 +357,14 @@ def _write_part(parts: Path, task_id: str, rows: list[dict[str, Any]]) -> None:
     schema = _part_schema()
     tmp = parts / f".{task_id}.parquet.tmp"  # not *.parquet: the part reader never takes it for a finished part
     tmp.unlink(missing_ok=True)  # a leftover (or planted) file or link is removed, not written through
-    pq.write_table(pa.Table.from_pylist(rows, schema=schema), tmp, compression="zstd")
-    os.replace(tmp, parts / f"{task_id}.parquet")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)  # never a link
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            pq.write_table(pa.Table.from_pylist(rows, schema=schema), fh, compression="zstd")
+        os.replace(tmp, parts / f"{task_id}.parquet")
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def run_sweep(
@@ -401,6 +410,7 @@ def run_sweep(
     except OutputError as e:
         raise SweepError(str(e)) from None
     with held:
+        remove_temporaries(out, SWEEP_FILES)  # what a sweep killed while writing them left (it holds the lock)
         parts = out / "parts"
         parts.mkdir(exist_ok=True)
         for tmp in parts.glob(".*.tmp"):  # a part being written when a sweep was killed
