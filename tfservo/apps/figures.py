@@ -274,7 +274,7 @@ def render_run(
     )
     if caption:
         fig.supxlabel("\n".join(textwrap.wrap(caption, 120)), fontsize=8, color="#333")
-    return fig
+    return style.plain_text(fig)  # the description, the name, a segment's label: drawn as written, never as TeX
 
 
 def _check_note(c: Mapping[str, Any] | None) -> str:

@@ -7,7 +7,13 @@ reads :attr:`Style.rgb`; both read :attr:`Style.label` and :attr:`Style.dashed`.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from matplotlib.artist import Artist
+    from matplotlib.figure import Figure
 
 
 @dataclass(frozen=True)
@@ -64,3 +70,38 @@ ALL: dict[str, Style] = {
     "xi": XI,
     "s_m": S_M,
 }
+
+
+def plain_text(fig: Figure) -> Figure:
+    """``fig`` with every text drawn as written (issue 17): titles, axis labels, legends, annotations and fixed tick
+    labels hold free text (a scenario's description and name, a sweep's values and labels, an expression), and
+    matplotlib would read ``$...$`` in them as mathtext (``$\\foo$`` fails the whole figure) or hand them to TeX. Each
+    such text gets ``parse_math=False, usetex=False``; tick labels given as text (``set_xticks(..., labels)``: made
+    again at each draw, by a function formatter) have their ``$`` escaped. Number tick labels are left to their
+    formatter (a log axis's ``10^k`` is mathtext). Returns ``fig``."""
+    from matplotlib.axis import Axis
+    from matplotlib.text import Text
+    from matplotlib.ticker import FixedFormatter, Formatter, FuncFormatter
+
+    def escaped(fmt: Formatter) -> Formatter:
+        if not isinstance(fmt, FixedFormatter | FuncFormatter) or getattr(fmt, "_tfservo_plain", False):
+            return fmt
+        out = FuncFormatter(lambda x, pos: str(fmt(x, pos)).replace("$", r"\$"))
+        out._tfservo_plain = True  # type: ignore[attr-defined]
+        return out
+
+    def texts(artist: Artist) -> Iterator[Text]:
+        for child in artist.get_children():
+            if isinstance(child, Axis):  # its label; its ticks and offset are the formatters' (numbers)
+                yield child.label
+                child.set_major_formatter(escaped(child.get_major_formatter()))
+                child.set_minor_formatter(escaped(child.get_minor_formatter()))
+                continue
+            if isinstance(child, Text):
+                yield child
+            yield from texts(child)
+
+    for t in texts(fig):
+        t.set_parse_math(False)
+        t.set_usetex(False)
+    return fig

@@ -31,6 +31,7 @@ import numpy as np
 import yaml
 
 from tfservo.apps.report import _CSS
+from tfservo.apps.style import plain_text
 from tfservo.apps.sweep.plan import point_scenario
 from tfservo.apps.sweep.spec import CURVES, GridAxis, RandomAxis, Sweep
 from tfservo.apps.sweep.table import SweepResult
@@ -264,6 +265,7 @@ def summary_figure(result: SweepResult) -> Figure:
         marked = None if mark is None else np.array([v is True for v in table.column(mark).to_pylist()])
         radii = _radii(result, grp, len(region_groups)) if sweep.spec.plot.region_radius else None
         _regions(axes[-1], vectors, table, grp, region_groups, marked, sweep.spec.plot.region_mark_label, radii)
+    plain_text(fig)  # the spec's names and labels, the axes' values: drawn as written, never as TeX (nor measured)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))  # room for the title
     return fig
 
