@@ -88,7 +88,7 @@ def test_html_report_one_row_per_directory_with_status_overrides_version_and_lin
     assert "9.9.9" in rows[0] and "2026-01-02 03:04:05" in rows[0]
     assert "1 pass · 0 fail · 1 N/E" in rows[1] and "0 pass · 1 fail · 1 N/E" in rows[2]
     for name in ("recording.rrd", "metrics.json", "figure.png"):
-        assert f'href="runs/fig5/{name}"' in rows[0]  # relative to the report's folder
+        assert f'href="./runs/fig5/{name}"' in rows[0]  # relative to the report's folder (./: no scheme)
     assert "runs/fig5_bad/figure.png" not in text and "no figure.png in" in text
     summary = re.search(r'<p class="summary">(.*?)</p>', text).group(1)
     assert re.sub("<[^>]+>", "", summary) == (
@@ -118,7 +118,7 @@ def test_markdown_report_links_figures_relative_to_the_report(runs, tmp_path):
     text = out.read_text()
     for name in ("fig5", "fig5_short", "fig5_bad", "broken_run"):
         assert re.search(rf"^\| {name} \|", text, re.M)
-    assert "](runs/fig5/figure.png)" in text and "[recording](runs/fig5/recording.rrd)" in text
+    assert "](./runs/fig5/figure.png)" in text and "[recording](./runs/fig5/recording.rrd)" in text
     assert "| fig5_short | fig5_pan_moving_target | not evaluated | 1/0/1 | duration=10 |" in text
     assert "4 runs: 1 pass, 1 fail, 1 not evaluated, 1 no metrics; checks: 2 passed, 1 failed, 2 not evaluated" in text
     assert (out.parent / "runs/fig5/figure.png").is_file()

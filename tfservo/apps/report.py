@@ -23,14 +23,17 @@ from __future__ import annotations
 import base64
 import html
 import os
+import re
+import urllib.parse
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tfservo.core.text import escape_control
 from tfservo.runner import runinfo
 from tfservo.runner.metrics import FAIL, NOT_EVALUATED, PASS, STATUSES, check_status, count_statuses
-from tfservo.runner.outputs import LOCK_NAME, RUN_FILES, read_regular, write_text_atomic
+from tfservo.runner.outputs import LOCK_NAME, RUN_FILES, STALE_S, read_regular, remove_temporaries, write_text_atomic
 from tfservo.runner.runfiles import check_metrics, load_json
 
 # Summary columns: (metrics key, header, format)
@@ -205,12 +208,28 @@ def build_report(run_dirs: list[Path], out: Path) -> Path:
     else:
         raise ValueError(f"report output must end in .html or .md, got {out.name!r}")
     out.parent.mkdir(parents=True, exist_ok=True)
+    remove_temporaries(out.parent, (out.name,), older_than_s=STALE_S)  # left by a report killed while writing
     return write_text_atomic(out, text)
 
 
 def _rel(path: Path, out: Path) -> str:
-    """``path`` relative to the report's folder, with forward slashes (a link that works beside the report)."""
-    return Path(os.path.relpath(path.resolve(), out.resolve().parent)).as_posix()
+    """A link to ``path`` from the report: its path relative to the report's folder, forward slashes, quoted
+    (``urllib.parse.quote``) and starting with ``./``, so that no part of a directory's name (``javascript:``, ``#``,
+    ``?``, a space, a parenthesis) can be read as a scheme, a fragment or the end of a Markdown link."""
+    rel = Path(os.path.relpath(path.resolve(), out.resolve().parent)).as_posix()
+    return "./" + urllib.parse.quote(rel, safe="/")
+
+
+#: Markdown's punctuation that can open a link or an image, emphasis, code or a table cell (backslash-escaped).
+_MD_SPECIAL = re.compile(r"([\\`*\[\]|])")
+
+
+def _md(text: object) -> str:
+    """Text from a run directory or its files as Markdown shows it literally, on one line: control characters
+    escaped (:func:`tfservo.core.text.escape_control`), HTML's ``&<>`` as entities (no raw HTML: no ``<script>``)
+    and Markdown's punctuation backslash-escaped (no link, image or table cell of its own)."""
+    s = html.escape(escape_control(text), quote=False)
+    return _MD_SPECIAL.sub(r"\\\1", s)
 
 
 def _summary_text(rows: list[RunRow]) -> tuple[str, str]:
@@ -237,7 +256,7 @@ def _check_cells(c: dict) -> tuple[str, str, str, str]:
 def _markdown(rows: list[RunRow], out: Path) -> str:
     head = ["run", "scenario", "status", "checks (pass/fail/N/E)", "overrides", "backend", "duration", "started (UTC)"]
     head += ["version"] + [h for _, h, _ in COLUMNS]
-    runs, checks = _summary_text(rows)
+    runs, checks = (_md(t) for t in _summary_text(rows))  # a status names a tampered metrics.json's stage
     lines = ["# tfservo runs", "", f"{runs}; {checks}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     labels = _labels(rows)
     for label, r in zip(labels, rows, strict=True):
@@ -245,24 +264,24 @@ def _markdown(rows: list[RunRow], out: Path) -> str:
         cells = [label, r.scenario, r.status, "/".join(str(r.counts[k]) for k in STATUSES)]
         cells += [" ".join(r.overrides) or MISSING, r.backend, r.duration, str(info.get("started_at") or MISSING)]
         cells += [str(info.get("tfservo_version") or MISSING)] + [_fmt(r.metrics.get(k), s) for k, _, s in COLUMNS]
-        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+        lines.append("| " + " | ".join(_md(c) for c in cells) + " |")
     for label, r in zip(labels, rows, strict=True):
-        lines += ["", f"## {label} ({r.scenario})", ""]
+        lines += ["", f"## {_md(label)} ({_md(r.scenario)})", ""]
         if r.overrides:
-            lines.append("overrides: " + " ".join(f"`{o}`" for o in r.overrides))
+            lines.append("overrides: " + ", ".join(_md(o) for o in r.overrides))
         links = [f"[{k}]({_rel(p, out)})" for k, p in r.files.items()]
         lines += ["files: " + (", ".join(links) or MISSING), ""]
         if "_error" in r.metrics:
-            lines.append(f"*{r.metrics['_error']}*")
+            lines.append(f"*{_md(r.metrics['_error'])}*")
         if r.info_error:
-            lines.append(f"*{r.info_error}*")
+            lines.append(f"*{_md(r.info_error)}*")
         checks_ = r.metrics.get("checks") or []
         if checks_:
             lines += ["| check | value | bound | status |", "|---|---|---|---|"]
-            lines += ["| " + " | ".join(x.replace("|", "\\|") for x in _check_cells(c)) + " |" for c in checks_]
+            lines += ["| " + " | ".join(_md(x) for x in _check_cells(c)) + " |" for c in checks_]
             lines.append("")
         if "figure" in r.files:
-            lines.append(f"![{label}]({_rel(r.files['figure'], out)})")
+            lines.append(f"![{_md(label)}]({_rel(r.files['figure'], out)})")
         else:
             lines.append("*no figure.png*")
     return "\n".join(lines) + "\n"
