@@ -214,7 +214,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"tfservo: running {scn.name} ({scn.backend}, {scn.duration:g} s) -> {out}/")
     try:
         res = run_scenario(
-            scn, out, record=not args.no_record, spawn=args.spawn, connect=args.connect, log=lambda s: print(f"  {s}")
+            scn,
+            out,
+            record=not args.no_record,
+            spawn=args.spawn,
+            connect=args.connect,
+            log=lambda s: print(one_line(f"  {s}")),
         )
     except (BuildError, OutputError) as e:  # a bad value found while building; an unusable or busy --out
         _err(str(e))
@@ -325,7 +330,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     _State.log_dir = out
     print(f"tfservo: analyzing {scn.name} ({scn.estimator.kind} estimator) -> {out}/")
     try:
-        a = analyze(scn, run_dir=args.run, log=lambda s: print(f"  {s}"))
+        a = analyze(scn, run_dir=args.run, log=lambda s: print(one_line(f"  {s}")))
     except (BuildError, RunDirError) as e:
         _err(str(e))
         return EXIT_INPUT
@@ -383,7 +388,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             address=args.address,
             batched=not args.no_batch,
             max_runs=args.max_runs,
-            log=lambda s: print(s, flush=True),
+            log=lambda s: print(one_line(s), flush=True),  # a part file's name: escaped
         )
     except SweepError as e:
         _err(str(e))

@@ -47,6 +47,11 @@ STATUS_EXIT: dict[str, int] = {
 }
 
 
+def _escaped(log: Callable[[str], None]) -> Callable[[str], None]:
+    """``log`` of :func:`tfservo.core.text.one_line` of each line (no forged CI log line from a file's text)."""
+    return lambda s: log(one_line(s))
+
+
 def find_scenarios(paths: list[Path]) -> tuple[list[Path], list[str]]:
     """Scenario files: given files, and every ``*.yaml`` directly inside given directories, sorted; and one
     message for each path that does not exist."""
@@ -157,6 +162,7 @@ def _run_suite(
     allow_paths: Sequence[Path | str] = (),
 ) -> int:
     files, missing = find_scenarios(paths)
+    log = _escaped(log)  # a row names a file and quotes keys, values, errors: each line escaped, one line
     rows: list[Row] = [
         Row(name=Path(m.split(":")[0]).name, file=m.split(":")[0], status="error", error=m) for m in missing
     ]

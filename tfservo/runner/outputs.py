@@ -290,6 +290,11 @@ class RunDir:
                 elif f.exists():
                     raise OutputError(f"{f}: is a directory where a run writes a file; remove it")
 
+    def remove_temporaries(self, names: Iterable[str]) -> list[Path]:
+        """Remove the temporaries of ``names`` that a killed writer left here (:func:`remove_temporaries`; the lock
+        is held: none of them is being written). Returns the paths removed."""
+        return remove_temporaries(self.path, names)
+
     def close(self) -> None:
         """Release the lock (the lock file stays)."""
         if self._fd is not None:

@@ -28,17 +28,16 @@ from tfservo.apps.sweep.plan import Task, digest, expand, pending, plan_tasks, r
 from tfservo.apps.sweep.report import write_report
 from tfservo.apps.sweep.spec import Sweep, SweepError, load_sweep
 from tfservo.apps.sweep.table import SweepResult, build_table, write_table
-from tfservo.core.text import one_line
 from tfservo.core.version import __version__
-from tfservo.runner.outputs import OutputError, RunDir, StopSignals, json_default, remove_temporaries, write_text_atomic
+from tfservo.runner.outputs import OutputError, RunDir, StopSignals, json_default, write_text_atomic
 from tfservo.runner.scenario import Scenario
 
-#: The files a sweep writes in its folder besides ``parts/`` (their temporaries, left by a kill, go at the next start).
-SWEEP_FILES = ("sweep.json", "results.parquet", "summary.png", "report.html")
 #: Install hint for the optional Ray executor.
 RAY_HINT = "pip install tfservo[ray]"
 #: Where the runs execute: ``local`` (a process pool) or ``ray`` (Ray tasks)
 Executor = Literal["local", "ray"]
+#: The files a sweep writes in its folder besides ``parts/`` (their temporaries, left by a kill, go at the next start).
+SWEEP_FILES = ("sweep.json", "results.parquet", "summary.png", "report.html")
 
 
 class ExecutorUnavailable(SweepError):
@@ -410,7 +409,7 @@ def run_sweep(
     except OutputError as e:
         raise SweepError(str(e)) from None
     with held:
-        remove_temporaries(out, SWEEP_FILES)  # what a sweep killed while writing them left (it holds the lock)
+        held.remove_temporaries(SWEEP_FILES)  # what a sweep killed while writing them left (it holds the lock)
         parts = out / "parts"
         parts.mkdir(exist_ok=True)
         for tmp in parts.glob(".*.tmp"):  # a part being written when a sweep was killed
