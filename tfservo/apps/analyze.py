@@ -25,10 +25,10 @@ import numpy as np
 
 from tfservo.apps import style
 from tfservo.laws import se2
-from tfservo.runner import theory
+from tfservo.runner import outputs, theory
 from tfservo.runner.build import build
 from tfservo.runner.metrics import GAMMA1_FLOOR_FRAC, checks_ok
-from tfservo.runner.outputs import STALE_S, atomic_path, remove_temporaries, write_text_atomic
+from tfservo.runner.outputs import atomic_path, write_text_atomic
 from tfservo.runner.runfiles import check_metrics, load_json
 from tfservo.runner.scenario import Scenario
 from tfservo.runner.trajectory import Trajectory
@@ -223,7 +223,7 @@ def write(a: dict[str, Any], out_dir: Path | str) -> tuple[Path, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     jp, pp = out / "analysis.json", out / "analysis.png"
-    remove_temporaries(out, (jp.name, pp.name), older_than_s=STALE_S)  # left by an analyze killed while writing
+    outputs.remove_temporaries(out, (jp.name, pp.name), older_than_s=outputs.STALE_S)  # a killed analyze's
     write_text_atomic(jp, to_json(a))  # a temporary file and a rename: never half-written, never via a symlink
     plot(a, pp)
     return jp, pp

@@ -31,9 +31,9 @@ from pathlib import Path
 from typing import Any
 
 from tfservo.core.text import escape_control
-from tfservo.runner import runinfo
+from tfservo.runner import outputs, runinfo
 from tfservo.runner.metrics import FAIL, NOT_EVALUATED, PASS, STATUSES, check_status, count_statuses
-from tfservo.runner.outputs import LOCK_NAME, RUN_FILES, STALE_S, read_regular, remove_temporaries, write_text_atomic
+from tfservo.runner.outputs import LOCK_NAME, RUN_FILES, read_regular, write_text_atomic
 from tfservo.runner.runfiles import check_metrics, load_json
 
 # Summary columns: (metrics key, header, format)
@@ -208,7 +208,7 @@ def build_report(run_dirs: list[Path], out: Path) -> Path:
     else:
         raise ValueError(f"report output must end in .html or .md, got {out.name!r}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    remove_temporaries(out.parent, (out.name,), older_than_s=STALE_S)  # left by a report killed while writing
+    outputs.remove_temporaries(out.parent, (out.name,), older_than_s=outputs.STALE_S)  # a killed report's
     return write_text_atomic(out, text)
 
 

@@ -33,7 +33,6 @@ from pydantic import (
 )
 
 from tfservo.core.inputs import InputFileError, confine
-from tfservo.core.text import one_line
 from tfservo.laws import expr
 from tfservo.parts.faults import Faults
 from tfservo.parts.motion import DEFAULT_MAX_CSV_ROWS
@@ -59,6 +58,8 @@ class ScenarioError(ValueError):
     escaped (:func:`tfservo.core.text.one_line`: a key or value cannot forge a log line)."""
 
     def __init__(self, *args: object) -> None:
+        from tfservo.core.text import one_line
+
         super().__init__(*(one_line(a) if isinstance(a, str) else a for a in args))
 
 

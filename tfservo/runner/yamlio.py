@@ -19,7 +19,6 @@ from typing import Any
 import yaml
 
 from tfservo.core.inputs import InputFileError, read_regular
-from tfservo.core.text import one_line
 
 _Loader: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when available
 
@@ -29,6 +28,8 @@ class YamlInputError(ValueError):
     characters escaped: :func:`tfservo.core.text.one_line`)."""
 
     def __init__(self, *args: object) -> None:
+        from tfservo.core.text import one_line
+
         super().__init__(*(one_line(a) if isinstance(a, str) else a for a in args))
 
 

@@ -50,7 +50,6 @@ from pydantic import (
 )
 
 from tfservo.core.inputs import InputFileError, confine
-from tfservo.core.text import one_line
 from tfservo.runner import scenario as scenario_mod
 from tfservo.runner import yamlio
 from tfservo.runner.scenario import ScenarioError
@@ -79,6 +78,8 @@ class SweepError(ValueError):
     characters escaped (:func:`tfservo.core.text.one_line`)."""
 
     def __init__(self, *args: object) -> None:
+        from tfservo.core.text import one_line
+
         super().__init__(*(one_line(a) if isinstance(a, str) else a for a in args))
 
 
