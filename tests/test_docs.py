@@ -85,6 +85,7 @@ MODULES = (
     "tfservo.runner.runfiles",
     "tfservo.apps.suite",
     "tfservo.runner.outputs",
+    "tfservo.core.text",
     "tfservo.runner.golden",
     "tfservo.apps.cli",
     "tfservo.parts.worlds",
