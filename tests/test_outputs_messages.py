@@ -139,6 +139,26 @@ def test_a_fifo_as_the_lock_is_refused_without_blocking(tmp_path):
     assert time.perf_counter() - t0 < 2
 
 
+def test_a_symlinked_run_directory_of_the_suite_or_parts_of_a_sweep_is_not_followed(tmp_path, capsys):
+    victims = tmp_path / "victims"
+    victims.mkdir()
+    (victims / "metrics.json").write_text("precious")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "ideal_true_fixed_target").symlink_to(victims)  # where the suite would clear and write that run
+    rc = suite.run_suite([SCENARIOS / "ideal_true_fixed_target.yaml"], ci=True, out=out, log=print)
+    assert rc == 2 and "a symlink is planted there" in capsys.readouterr().out
+    assert sorted(p.name for p in victims.iterdir()) == ["metrics.json"]
+    assert (victims / "metrics.json").read_text() == "precious"
+    sw = tmp_path / "sw"
+    sw.mkdir()
+    (victims / ".precious.tmp").write_text("precious")
+    (sw / "parts").symlink_to(victims)
+    with pytest.raises(sweep.SweepError, match="symlink"):
+        sweep.run_sweep(_small_sweep(), sw, workers=1, log=lambda s: None)
+    assert (victims / ".precious.tmp").read_text() == "precious" and len(list(victims.iterdir())) == 2
+
+
 def test_trajectory_write_csv_replaces_a_planted_symlink(tmp_path):
     res = tfservo.run_scenario(tfservo.load_scenario(FIG4, ["duration=0.5"]), None, progress=False)
     victim = plant(tmp_path / "trajectory.csv", tmp_path / "victims")

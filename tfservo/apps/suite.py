@@ -245,6 +245,9 @@ def _run_one(
     out_dir = out / scn.name if out is not None else None
     t0 = time.perf_counter()
     row = Row(scn.name, str(f), "pass", scn.backend)
+    if out_dir is not None and out_dir.is_symlink():  # a run would clear and write the files where it points
+        row.status, row.error = "error", f"{out_dir}: a symlink is planted there (not followed); remove it"
+        return row
     try:
         res = run_scenario(scn, out_dir, record=record, progress=False, log=lambda s: None)
     except (BuildError, OutputError) as e:  # bad input found while building, an unusable output directory

@@ -411,6 +411,8 @@ def run_sweep(
     with held:
         held.remove_temporaries(SWEEP_FILES)  # what a sweep killed while writing them left (it holds the lock)
         parts = out / "parts"
+        if parts.is_symlink():  # its files would be written, and its temporaries removed, wherever it points
+            raise SweepError(f"{parts}: a symlink is planted there (not followed); remove it")
         parts.mkdir(exist_ok=True)
         for tmp in parts.glob(".*.tmp"):  # a part being written when a sweep was killed
             tmp.unlink(missing_ok=True)
