@@ -247,6 +247,13 @@ def test_a_description_with_dollars_is_drawn_as_written(capsys, tmp_path, descri
     assert description in drawn and f"{description} · kinematic" in drawn
 
 
+def test_control_characters_in_a_title_are_drawn_escaped(recwarn):
+    title = "evil \x1b[31m red \u202e txt"
+    drawn = _drawn(render_run(synthetic_traj(60), title=title, eps_f=0.3))
+    assert r"evil \x1b[31m red \u202e txt" in drawn
+    assert not [w for w in recwarn if "\x1b" in str(w.message)]  # a missing glyph's warning would print it raw
+
+
 def test_a_sweep_label_with_dollars_is_drawn_as_written(tmp_path):
     from tfservo.apps.sweep.report import summary_figure
 

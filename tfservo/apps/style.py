@@ -11,6 +11,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from tfservo.core.text import escape_control
+
 if TYPE_CHECKING:
     from matplotlib.artist import Artist
     from matplotlib.figure import Figure
@@ -76,9 +78,9 @@ def plain_text(fig: Figure) -> Figure:
     """``fig`` with every text drawn as written (issue 17): titles, axis labels, legends, annotations and fixed tick
     labels hold free text (a scenario's description and name, a sweep's values and labels, an expression), and
     matplotlib would read ``$...$`` in them as mathtext (``$\\foo$`` fails the whole figure) or hand them to TeX. Each
-    such text gets ``parse_math=False, usetex=False``; tick labels given as text (``set_xticks(..., labels)``: made
-    again at each draw, by a function formatter) have their ``$`` escaped. Number tick labels are left to their
-    formatter (a log axis's ``10^k`` is mathtext). Returns ``fig``."""
+    such text gets ``parse_math=False, usetex=False`` and its control characters but newlines escaped; tick labels
+    given as text (``set_xticks(..., labels)``: made again at each draw, by a function formatter) have their ``$``
+    escaped. Number tick labels are left to their formatter (a log axis's ``10^k`` is mathtext). Returns ``fig``."""
     from matplotlib.axis import Axis
     from matplotlib.text import Text
     from matplotlib.ticker import FixedFormatter, Formatter, FuncFormatter
@@ -86,7 +88,7 @@ def plain_text(fig: Figure) -> Figure:
     def escaped(fmt: Formatter) -> Formatter:
         if not isinstance(fmt, FixedFormatter | FuncFormatter) or getattr(fmt, "_tfservo_plain", False):
             return fmt
-        out = FuncFormatter(lambda x, pos: str(fmt(x, pos)).replace("$", r"\$"))
+        out = FuncFormatter(lambda x, pos: _visible(str(fmt(x, pos))).replace("$", r"\$"))
         out._tfservo_plain = True  # type: ignore[attr-defined]
         return out
 
@@ -104,4 +106,11 @@ def plain_text(fig: Figure) -> Figure:
     for t in texts(fig):
         t.set_parse_math(False)
         t.set_usetex(False)
+        t.set_text(_visible(t.get_text()))
     return fig
+
+
+def _visible(text: str) -> str:
+    """``text`` with its control characters but newlines escaped (:func:`tfservo.core.text.escape_control`): no font
+    has a glyph for ``ESC``, and matplotlib's warning would print it raw."""
+    return "\n".join(escape_control(line) for line in text.split("\n")) if not text.isprintable() else text
