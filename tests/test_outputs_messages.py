@@ -359,3 +359,14 @@ def test_report_links_are_quoted_relative_paths_and_copied_text_is_escaped(capsy
         assert "<script" not in text and "&lt;script&gt;alert(2)&lt;/script&gt;" in text
     md = Path("r.md").read_text()
     assert r"\[x\](javascript:y)" in md and "[x](javascript:y)" not in md  # no link of its own
+
+
+def test_the_recordings_markdown_documents_escape_what_they_copy():
+    from tfservo.apps.record.documents import metrics_markdown, scenario_markdown
+
+    text = "description: |\n  ```\n  </pre><script>alert(1)</script> [x](javascript:y)\n  ```\n"
+    doc = scenario_markdown("s", text, units="metric", values={})
+    fence = next(ln for ln in doc.splitlines() if ln.endswith("`yaml"))[: -len("yaml")]
+    assert len(fence) > 3 and set(fence) == {"`"} and doc.rstrip().endswith(fence)  # the YAML cannot close it
+    md = metrics_markdown({"error": "<script>alert(2)</script> [x](javascript:y)\n::error::z", "checks": []})
+    assert "<script" not in md and r"\[x\](javascript:y)" in md and "\n::" not in md

@@ -23,14 +23,13 @@ from __future__ import annotations
 import base64
 import html
 import os
-import re
 import urllib.parse
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tfservo.core.text import escape_control
+from tfservo.core.text import escape_markdown
 from tfservo.runner import outputs, runinfo
 from tfservo.runner.metrics import FAIL, NOT_EVALUATED, PASS, STATUSES, check_status, count_statuses
 from tfservo.runner.outputs import LOCK_NAME, RUN_FILES, read_regular, write_text_atomic
@@ -220,16 +219,10 @@ def _rel(path: Path, out: Path) -> str:
     return "./" + urllib.parse.quote(rel, safe="/")
 
 
-#: Markdown's punctuation that can open a link or an image, emphasis, code or a table cell (backslash-escaped).
-_MD_SPECIAL = re.compile(r"([\\`*\[\]|])")
-
-
 def _md(text: object) -> str:
-    """Text from a run directory or its files as Markdown shows it literally, on one line: control characters
-    escaped (:func:`tfservo.core.text.escape_control`), HTML's ``&<>`` as entities (no raw HTML: no ``<script>``)
-    and Markdown's punctuation backslash-escaped (no link, image or table cell of its own)."""
-    s = html.escape(escape_control(text), quote=False)
-    return _MD_SPECIAL.sub(r"\\\1", s)
+    """Text from a run directory or its files as Markdown shows it literally, on one line
+    (:func:`tfservo.core.text.escape_markdown`)."""
+    return escape_markdown(text)
 
 
 def _summary_text(rows: list[RunRow]) -> tuple[str, str]:

@@ -9,11 +9,15 @@ never starting with ``::``. Backslashes are left as they are (a message quoting 
 
 from __future__ import annotations
 
+import html
+import re
 import unicodedata
 
 _NAMED = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
 #: Unicode's bidirectional overrides and isolates (they reorder what a reader sees: "Trojan source").
 _BIDI = frozenset("\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069\u200e\u200f\u061c")
+#: Markdown's punctuation that can open a link or an image, emphasis, code or a table cell (backslash-escaped).
+_MD_SPECIAL = re.compile(r"([\\`*\[\]|])")
 
 
 def _unsafe(ch: str) -> bool:
@@ -41,3 +45,17 @@ def one_line(text: object) -> str:
     Actions workflow command)."""
     s = escape_control(text)
     return " " + s if s.startswith("::") else s
+
+
+def escape_markdown(text: object) -> str:
+    """Text shown literally, on one line, in Markdown (a report, a recording's document): control characters
+    escaped (:func:`escape_control`), HTML's ``&<>`` as entities (no raw HTML: no ``<script>``) and Markdown's
+    ``\\ ` * [ ] |`` backslash-escaped (no link, image, code span or table cell of its own)."""
+    return _MD_SPECIAL.sub(r"\\\1", html.escape(escape_control(text), quote=False))
+
+
+def code_fence(text: str) -> str:
+    """A backtick fence longer than any run of backticks in ``text`` (at least three): a fenced block of ``text``
+    that ``text`` cannot close."""
+    longest = max((len(m) for m in re.findall(r"`+", text)), default=0)
+    return "`" * max(3, longest + 1)

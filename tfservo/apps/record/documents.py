@@ -19,6 +19,7 @@ import numpy as np
 import rerun as rr
 
 from tfservo.apps.record.common import time_index
+from tfservo.core.text import code_fence, escape_markdown
 from tfservo.runner import metrics as metrics_mod
 
 _LEVELS = {"trace": "TRACE", "debug": "DEBUG", "info": "INFO", "warn": "WARN", "warning": "WARN",
@@ -56,7 +57,7 @@ def readable(v: object) -> str:
     if isinstance(v, (list, tuple, np.ndarray)):
         items = list(v)
         return "(" + ", ".join(readable(x) for x in items) + ")" if items else "none"
-    return str(v).replace("|", "\\|").replace("\n", " ")
+    return escape_markdown(" ".join(str(v).split("\n")))  # one line, shown literally (tfservo.core.text)
 
 
 def _table(header: tuple[str, ...], rows: Sequence[tuple[str, ...]]) -> list[str]:
@@ -136,7 +137,8 @@ def scenario_markdown(name: str, text: str, *, units: str, values: Mapping[str, 
     """The scenario document: ``name``, the signal ``units``, the values known before the run (``values``: the
     bounds' names as in the norm plot -> value, units of ||g||), the scenario's YAML ``text``."""
     known = "".join(f"- {k} = {readable(v)}\n" for k, v in values.items())
-    return f"# Scenario `{name}`\n\nsignal units: {units}\n\n{known}\n```yaml\n{text.rstrip()}\n```\n"
+    fence = code_fence(text)  # a description with ``` in it cannot close the block
+    return f"# Scenario `{name}`\n\nsignal units: {units}\n\n{known}\n{fence}yaml\n{text.rstrip()}\n{fence}\n"
 
 
 class Documents:
