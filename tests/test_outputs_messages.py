@@ -344,7 +344,8 @@ def test_report_links_are_quoted_relative_paths_and_copied_text_is_escaped(capsy
     script = "<script>alert(2)</script>"
     rc, _, err = run_cli(capsys, "run", FIG4, "--out", run_dir, "--no-record", "--set", "duration=0.5")
     assert rc == 0 and (run_dir / "figure.png").is_file(), err
-    info = (run_dir / "run.json").read_text().replace('"overrides": [', f'"overrides": ["[x](javascript:y) {script}", ')
+    evil = f"[x](javascript:y) {script} \\n::error::z\\u001b[31m"  # JSON escapes: a newline and an ESC
+    info = (run_dir / "run.json").read_text().replace('"overrides": [', f'"overrides": ["{evil}", ')
     (run_dir / "run.json").write_text(info)
     for page in ("r.html", "r.md"):
         assert run_cli(capsys, "report", run_dir, "--out", page)[0] == 0
@@ -357,6 +358,7 @@ def test_report_links_are_quoted_relative_paths_and_copied_text_is_escaped(capsy
         assert hrefs and all(h.startswith("./javascript%3Aalert%281%29/") for h in hrefs), hrefs
         assert "javascript:" not in "".join(hrefs)
         assert "<script" not in text and "&lt;script&gt;alert(2)&lt;/script&gt;" in text
+        assert_clean(text)
     md = Path("r.md").read_text()
     assert r"\[x\](javascript:y)" in md and "[x](javascript:y)" not in md  # no link of its own
 

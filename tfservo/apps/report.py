@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tfservo.core.text import escape_markdown
+from tfservo.core.text import escape_control, escape_markdown
 from tfservo.runner import outputs, runinfo
 from tfservo.runner.metrics import FAIL, NOT_EVALUATED, PASS, STATUSES, check_status, count_statuses
 from tfservo.runner.outputs import LOCK_NAME, RUN_FILES, read_regular, write_text_atomic
@@ -219,6 +219,12 @@ def _rel(path: Path, out: Path) -> str:
     return "./" + urllib.parse.quote(rel, safe="/")
 
 
+def _h(text: str) -> str:
+    """Text copied into the HTML page: control characters escaped (:func:`tfservo.core.text.escape_control`), then
+    ``html.escape``."""
+    return html.escape(escape_control(text))
+
+
 def _md(text: object) -> str:
     """Text from a run directory or its files as Markdown shows it literally, on one line
     (:func:`tfservo.core.text.escape_markdown`)."""
@@ -315,7 +321,7 @@ def _cls(status: str) -> str:
 
 
 def _html(rows: list[RunRow], out: Path) -> str:
-    e = html.escape
+    e = _h
     labels = _labels(rows)
     head = ["run", "status", "checks", "overrides", "backend", "duration", "started (UTC)", "version", "files"]
     head += [h for _, h, _ in COLUMNS]
