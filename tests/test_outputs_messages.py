@@ -29,6 +29,7 @@ import tfservo
 from tfservo.apps import cli, suite, sweep
 from tfservo.apps.figures import render_run
 from tfservo.apps.report import build_report
+from tfservo.apps.sweep import execution
 from tfservo.core.text import escape_control, one_line
 from tfservo.runner import outputs, scenario
 from tfservo.runner.outputs import LOCK_NAME, OutputError, RunDir
@@ -197,10 +198,12 @@ def test_a_sweep_removes_the_temporaries_a_killed_sweep_left(tmp_path):
     out.mkdir()
     stale = _stale(out, "summary.png", "summary.png", "report.html", "results.parquet", "sweep.json")
     stale[1].rename(out / ".summary.s3c0nd.tmp.png")
+    victims = [plant(out / n, tmp_path / "victims") for n in execution.SWEEP_FILES]  # and links at the outputs
     res = sweep.run_sweep(_small_sweep(), out, workers=1, log=lambda s: None)
     assert res.table.num_rows == 2
     assert not [p.name for p in out.iterdir() if ".tmp" in p.name]
-    assert (out / "summary.png").is_file() and (out / "report.html").is_file()
+    assert all(v.read_text() == "precious" for v in victims)
+    assert all((out / n).is_file() and not (out / n).is_symlink() for n in execution.SWEEP_FILES)
 
 
 def test_the_suite_and_report_remove_stale_temporaries_but_not_a_live_writers(tmp_path, capsys):
