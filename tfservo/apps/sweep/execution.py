@@ -356,10 +356,9 @@ def _write_part(parts: Path, task_id: str, rows: list[dict[str, Any]]) -> None:
     schema = _part_schema()
     tmp = parts / f".{task_id}.parquet.tmp"  # not *.parquet: the part reader never takes it for a finished part
     tmp.unlink(missing_ok=True)  # a leftover (or planted) file or link is removed, not written through
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)  # never a link
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            pq.write_table(pa.Table.from_pylist(rows, schema=schema), fh, compression="zstd")
+    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666))  # not a link
+    try:  # by name, as results.parquet: pyarrow's own file, no Python callback a stop signal could land in
+        pq.write_table(pa.Table.from_pylist(rows, schema=schema), str(tmp), compression="zstd")
         os.replace(tmp, parts / f"{task_id}.parquet")
     except BaseException:
         tmp.unlink(missing_ok=True)
