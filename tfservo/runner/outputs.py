@@ -25,6 +25,7 @@ import json
 import math
 import os
 import signal
+import stat
 import tempfile
 import threading
 import time
