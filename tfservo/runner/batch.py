@@ -227,24 +227,14 @@ def _batched_loop(scn: Scenario, sims: Sequence[Simulation], index: np.ndarray, 
     g_om0 = np.array([se2.compose(np.zeros(3), g) for g in g0])
     world.reset_lanes(tuple(g_om0[:, j].copy() for j in range(3)), np.full(n, float(scn.robot.initial_xi)))
     oracle = isinstance(s0.estimator, OracleEstimator)
-    lost = s0.on_lost
     return Loop(
         world=world,
         camera=_batched("camera", [s.camera for s in sims], index),
         estimator=_batched("estimator", [s.estimator for s in sims], index),
         controller=_batched("controller", [s.controller for s in sims], index),
         pan=_batched("pan", [s.pan for s in sims], index),
-        motion=s0.motion,
-        dt=s0.dt,
-        n_steps=s0.n_steps,
-        camera_period_s=s0.camera_period_s,
-        max_lost_s=s0.max_lost_s,
-        feedforward=s0.feedforward,
         oracle=oracle,
-        lowpass=s0.lowpass,
-        on_lost=lost.policy if lost is not None else "fail",
-        search_rate=lost.search_rate if lost is not None else 0.0,
-        cx=lost.cx if lost is not None else 0.0,
+        **s0.loop_settings(),
         n=n,
     )
 

@@ -271,6 +271,24 @@ class Simulation:
         for w in self.calibration.warnings if self.calibration is not None else ():
             self.event(0.0, "warn", f"calibration: {w}")
 
+    def loop_settings(self) -> dict[str, Any]:
+        """The run's numbers and rules the :class:`~tfservo.runner.loop.Loop` takes besides its parts (the same for a
+        single run and for each member of a batch): motion, dt, steps, camera period, max_lost_s, feed-forward,
+        low-pass and the ``on_lost`` policy."""
+        lost = self.on_lost
+        return {
+            "motion": self.motion,
+            "dt": self.dt,
+            "n_steps": self.n_steps,
+            "camera_period_s": self.camera_period_s,
+            "max_lost_s": self.max_lost_s,
+            "feedforward": self.feedforward,
+            "lowpass": self.lowpass,
+            "on_lost": lost.policy if lost is not None else "fail",
+            "search_rate": lost.search_rate if lost is not None else 0.0,
+            "cx": lost.cx if lost is not None else 0.0,
+        }
+
     def _make_loop(self) -> Loop:
         """The loop over this run's parts, on one lane (:mod:`tfservo.parts.lanes`)."""
         hook = self.part_hook or (lambda role, part: part)
@@ -279,7 +297,6 @@ class Simulation:
         oracle = isinstance(est, OracleEstimator)  # a runtime protocol check: once, not per step
         if not oracle:
             est = lanes.scalar_lanes(est, "lane_estimate", "estimate", _scalar_estimator, at("estimator", ""))
-        lost = self.on_lost
         ctl = lanes.scalar_lanes(self.controller, "lane_step", "step", lanes.ScalarController, at("controller", ""))
         return Loop(
             world=self.world,
@@ -290,17 +307,8 @@ class Simulation:
             estimator=hook("estimator", est),
             controller=hook("controller", ctl),
             pan=hook("pan", lanes.scalar_lanes(self.pan, "lane_step", "step", lanes.ScalarPan, at("pan", ""))),
-            motion=self.motion,
-            dt=self.dt,
-            n_steps=self.n_steps,
-            camera_period_s=self.camera_period_s,
-            max_lost_s=self.max_lost_s,
-            feedforward=self.feedforward,
             oracle=oracle,
-            lowpass=self.lowpass,
-            on_lost=lost.policy if lost is not None else "fail",
-            search_rate=lost.search_rate if lost is not None else 0.0,
-            cx=lost.cx if lost is not None else 0.0,
+            **self.loop_settings(),
             event=self.event,
             on_frame=self._on_frame,
             segments=[(seg.t0, seg.describe()) for seg in self.motion.segments(self.duration)],
